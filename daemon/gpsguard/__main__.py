@@ -1,0 +1,5 @@
+import sys
+
+from gpsguard.cli import main
+
+sys.exit(main())

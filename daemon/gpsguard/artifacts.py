@@ -1,0 +1,117 @@
+"""Model and calibration files: plain .npz (never unpickled) and JSON, validated on load.
+
+The bundled defaults live in ``gpsguard/data`` (package data), so nothing has to be
+trained to run; ``gpsguard defaults`` regenerates them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import asdict, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gpsguard.core.detector import Calibration
+from gpsguard.core.predictor import DeadReckoningPredictor, MlpPredictor, ModelFileError, Predictor
+
+CALIBRATION_FORMAT = "gpsguard-calibration-1"
+
+
+class CalibrationFileError(ValueError):
+    """A calibration file is missing, malformed or does not fit the model."""
+
+
+def bundled_path(name: str) -> Path:
+    """Path of a bundled data file (``model.npz``, ``calibration.json`` …)."""
+    return Path(str(resources.files("gpsguard") / "data" / name))
+
+
+def load_model(path: str | Path) -> MlpPredictor:
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError) as exc:
+        raise ModelFileError(f"{path}: cannot read model file: {exc}") from exc
+    return MlpPredictor.from_arrays(arrays, str(path))
+
+
+def save_model(predictor: MlpPredictor, path: str | Path) -> str:
+    """Write ``predictor`` as .npz atomically; returns its identity."""
+    arrays = predictor.to_arrays()
+    tmp = Path(f"{path}.tmp")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)  # type: ignore[arg-type]
+    os.replace(tmp, path)
+    return predictor.identity
+
+
+def predictor_for(name: str, model_path: str | Path | None = None) -> Predictor:
+    """``"mlp"`` (from ``model_path`` or the bundled model) or ``"dead-reckoning"``."""
+    if name == "dead-reckoning":
+        return DeadReckoningPredictor()
+    if name == "mlp":
+        return load_model(model_path or bundled_path("model.npz"))
+    raise ValueError(f"unknown predictor {name!r}; known: mlp, dead-reckoning")
+
+
+def save_calibration(document: dict[str, Any], path: str | Path) -> None:
+    tmp = Path(f"{path}.tmp")
+    tmp.write_text(json.dumps(dict(document, format=CALIBRATION_FORMAT), indent=2,
+                              sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def load_calibration_document(path: str | Path) -> dict[str, Any]:
+    try:
+        document = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise CalibrationFileError(f"{path}: cannot read calibration: {exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise CalibrationFileError(f"{path}: not JSON (line {exc.lineno}): {exc.msg}") from exc
+    if not isinstance(document, dict) or document.get("format") != CALIBRATION_FORMAT:
+        raise CalibrationFileError(f"{path}: 'format' must be {CALIBRATION_FORMAT!r}")
+    return document
+
+
+def load_calibration(path: str | Path, predictor: Predictor) -> Calibration:
+    """The calibration section for ``predictor`` from a calibration file, validated."""
+    document = load_calibration_document(path)
+    sections = document.get("predictors")
+    if not isinstance(sections, dict) or predictor.name not in sections:
+        raise CalibrationFileError(f"{path}: no 'predictors.{predictor.name}' section")
+    section = sections[predictor.name]
+    identity = getattr(predictor, "identity", None)
+    if section.get("predictor_identity") not in (None, identity):
+        raise CalibrationFileError(
+            f"{path}: 'predictors.{predictor.name}.predictor_identity' is "
+            f"{section.get('predictor_identity')}, but the model is {identity}")
+    return calibration_from_dict(section, f"{path}: predictors.{predictor.name}")
+
+
+def calibration_from_dict(section: dict[str, Any], where: str) -> Calibration:
+    values: dict[str, Any] = {}
+    for f in fields(Calibration):
+        if f.name not in section:
+            if f.default is not f.default_factory:  # has a default
+                continue
+            raise CalibrationFileError(f"{where}: missing '{f.name}'")
+        value = section[f.name]
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise CalibrationFileError(f"{where}.{f.name}: must be a finite number, got {value!r}")
+        values[f.name] = int(value) if f.name == "n0" else float(value)
+    cal = Calibration(**values)
+    for key in ("displacement_threshold_m", "speed_threshold_mps", "sigma0_m", "epsilon_sigmas"):
+        if getattr(cal, key) <= 0:
+            raise CalibrationFileError(f"{where}.{key}: must be positive")
+    if cal.n0 < 2:
+        raise CalibrationFileError(f"{where}.n0: must be at least 2")
+    return cal
+
+
+def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
+    return asdict(cal)

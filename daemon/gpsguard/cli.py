@@ -1,0 +1,62 @@
+"""``gpsguard <subcommand>``: one entry point, each subcommand imported only when chosen.
+
+``gpsguard run`` therefore loads the runtime alone — never torch or matplotlib, which
+only the offline tools' subcommands import, and only inside those subcommands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+# name -> (module, one-line help). Each module defines add_arguments(parser) and run(args).
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "synth": ("gpsguard_tools.commands.synth", "write synthetic drives in HDD format"),
+    "train": ("gpsguard_tools.commands.train", "train the displacement MLP (needs torch)"),
+    "calibrate": ("gpsguard_tools.commands.calibrate", "thresholds and adaptive state from clean drives"),
+    "evaluate": ("gpsguard_tools.commands.evaluate", "the paper's Table 2 protocol with baselines"),
+    "defaults": ("gpsguard_tools.commands.defaults", "regenerate the bundled model and calibration"),
+}
+
+EX_USAGE = 64
+
+
+def _load(name: str) -> object:
+    module, _ = SUBCOMMANDS[name]
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name and exc.name.split(".")[0] in ("gpsguard_tools", "torch", "matplotlib", "tqdm"):
+            sys.exit(f"gpsguard {name}: needs the offline tools ({exc.name} is missing); "
+                     "install with: pip install 'gpsguard[tools,train]'")
+        raise
+
+
+def build_parser(chosen: str | None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gpsguard", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (_, help_text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == chosen:
+            _load(name).add_arguments(p)  # type: ignore[attr-defined]
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    chosen = next((a for a in args_list if not a.startswith("-")), None)
+    if chosen not in SUBCOMMANDS:
+        chosen = None
+    parser = build_parser(chosen)
+    args = parser.parse_args(args_list)
+    if args.command is None:
+        parser.print_help()
+        return EX_USAGE
+    result = _load(args.command).run(args)  # type: ignore[attr-defined]
+    return int(result or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

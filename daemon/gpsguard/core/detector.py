@@ -1,0 +1,159 @@
+"""The paper's detector: static thresholds, then the adaptive DBSCAN of Algorithm 1.
+
+Per GPS epoch it takes the displacement error |d_gps − d_pred| and the speed error
+|v_gps − v_sensor|. Above a static threshold the epoch is an anomaly, typed as overshoot,
+stop or turn-by-turn; below, Algorithm 1 decides: with the recursive mean μ and standard
+deviation σ of clean errors and ε = k·σ (k = 5), an error whose deviation |x − μ| exceeds
+ε is an anomaly (a small biased step), and only non-anomalous errors update n, μ and σ.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+
+class AttackType(IntEnum):
+    """Attack classes; the values are the ones sent in GPSGUARD_ALERT."""
+
+    NONE = 0
+    TURN_BY_TURN = 1
+    STOP = 2
+    OVERSHOOT = 3
+    SMALL_BIAS = 4
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Thresholds and the adaptive detector's starting state, for one predictor."""
+
+    displacement_threshold_m: float
+    speed_threshold_mps: float
+    mu0_m: float
+    sigma0_m: float
+    n0: int
+    epsilon_sigmas: float = 5.0
+    moving_speed_mps: float = 0.5
+    """Below this a speed counts as 'shows no motion' for the overshoot/stop rules."""
+
+
+class AdaptiveDbscan:
+    """Algorithm 1: recursive n, μ, σ of the error; anomaly when |x − μ| > ε = k·σ.
+
+    σ is the sample standard deviation, updated with Welford's recursion so that feeding
+    the calibration errors one by one from an empty state gives exactly numpy's
+    ``mean`` and ``std(ddof=1)``.
+    """
+
+    def __init__(self, mu: float, sigma: float, n: int, epsilon_sigmas: float = 5.0) -> None:
+        self.n = n
+        self.mu = mu
+        self._m2 = sigma * sigma * max(n - 1, 0)
+        self.epsilon_sigmas = epsilon_sigmas
+
+    @property
+    def sigma(self) -> float:
+        return math.sqrt(self._m2 / (self.n - 1)) if self.n > 1 else 0.0
+
+    @property
+    def epsilon(self) -> float:
+        return self.epsilon_sigmas * self.sigma
+
+    def deviation(self, x: float) -> float:
+        return abs(x - self.mu)
+
+    def is_anomaly(self, x: float) -> bool:
+        return self.deviation(x) > self.epsilon
+
+    def learn(self, x: float) -> None:
+        """Fold a non-anomalous error into n, μ and σ."""
+        self.n += 1
+        delta = x - self.mu
+        self.mu += delta / self.n
+        self._m2 += delta * (x - self.mu)
+
+    def state(self) -> tuple[int, float, float]:
+        return self.n, self.mu, self.sigma
+
+
+@dataclass(frozen=True)
+class Errors:
+    """One epoch's comparison of GPS against the vehicle's own sensors."""
+
+    displacement_m: float
+    speed_mps: float
+    gps_speed_mps: float
+    sensor_speed_mps: float
+    gps_en: tuple[float, float]
+    predicted_en: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The detector's answer for one epoch."""
+
+    attack: AttackType
+    score: float
+    """Continuous score: 1.0 is where a threshold is reached (for ROC curves)."""
+    epsilon_m: float
+    deviation_m: float
+    static: bool
+    """True when a static threshold (not the adaptive one) was exceeded."""
+
+    @property
+    def anomalous(self) -> bool:
+        return self.attack is not AttackType.NONE
+
+
+class Detector:
+    """Static thresholds, then (unless ``adaptive`` is off) Algorithm 1.
+
+    ``paper_types`` keeps the paper's three rules for typing a static anomaly; otherwise
+    a turn-by-turn is only called when the GPS turned away at the sensor speed, and a GPS
+    that is off by more than a turn explains is a (large) biased step.
+    """
+
+    def __init__(self, calibration: Calibration, adaptive: bool = True,
+                 paper_types: bool = False) -> None:
+        self.calibration = calibration
+        self.adaptive = adaptive
+        self.paper_types = paper_types
+        self.dbscan = AdaptiveDbscan(calibration.mu0_m, calibration.sigma0_m, calibration.n0,
+                                     calibration.epsilon_sigmas)
+
+    def decide(self, e: Errors) -> Decision:
+        cal = self.calibration
+        eps = self.dbscan.epsilon
+        dev = self.dbscan.deviation(e.displacement_m)
+        static_score = max(e.displacement_m / cal.displacement_threshold_m,
+                           e.speed_mps / cal.speed_threshold_mps)
+        adaptive_score = dev / eps if self.adaptive and eps > 0 else 0.0
+        score = max(static_score, adaptive_score)
+        if static_score > 1.0:
+            return Decision(self._classify(e), score, eps, dev, static=True)
+        if adaptive_score > 1.0:
+            return Decision(AttackType.SMALL_BIAS, score, eps, dev, static=False)
+        if self.adaptive:
+            self.dbscan.learn(e.displacement_m)
+        return Decision(AttackType.NONE, score, eps, dev, static=False)
+
+    def _classify(self, e: Errors) -> AttackType:
+        moving = self.calibration.moving_speed_mps
+        if e.gps_speed_mps < moving <= e.sensor_speed_mps:
+            return AttackType.OVERSHOOT
+        if e.sensor_speed_mps < moving <= e.gps_speed_mps:
+            return AttackType.STOP
+        if self.paper_types:
+            return AttackType.TURN_BY_TURN
+        if e.sensor_speed_mps - e.gps_speed_mps > self.calibration.speed_threshold_mps:
+            return AttackType.OVERSHOOT
+        gps_len = math.hypot(*e.gps_en)
+        pred_len = math.hypot(*e.predicted_en)
+        if abs(gps_len - pred_len) <= 0.25 * e.displacement_m and gps_len > 0 and pred_len > 0:
+            return AttackType.TURN_BY_TURN
+        return AttackType.SMALL_BIAS

@@ -1,0 +1,1 @@
+"""Offline tools for gpsguard: HDD files, synthetic drives, attacks, training, evaluation."""
