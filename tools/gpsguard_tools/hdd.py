@@ -275,7 +275,7 @@ def decide_latlon_order(
     return (LATLON_QUIRK if lat_first_err < lng_first_err else LATLON_HEADER), note
 
 
-def _read_metadata(session_dir: Path) -> dict[str, Any]:
+def read_metadata(session_dir: Path) -> dict[str, Any]:
     path = session_dir / METADATA_FILE
     if not path.is_file():
         return {}
@@ -324,7 +324,7 @@ def read_drive(path: str | Path) -> tuple[Drive, ReadReport]:
         gps_t_s=gps_t,
         lat_deg=pos[:, lat_col].copy(),
         lon_deg=pos[:, 1 - lat_col].copy(),
-        metadata=_read_metadata(session_dir),
+        metadata=read_metadata(session_dir),
     )
     return drive, report
 
