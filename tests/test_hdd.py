@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from gpsguard_tools.drive import Drive
 from gpsguard_tools.hdd import (
     LATLON_AMBIGUOUS,

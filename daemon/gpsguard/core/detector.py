@@ -40,6 +40,9 @@ class Calibration:
     epsilon_sigmas: float = 5.0
     moving_speed_mps: float = 0.5
     """Below this a speed counts as 'shows no motion' for the overshoot/stop rules."""
+    standstill_threshold_m: float = math.inf
+    """Largest drift of the GPS from where a standing car stopped (inf: check off, as in
+    the paper). See ``Monitor``: while the speedometer reads 0 the car cannot move."""
 
 
 class AdaptiveDbscan:
@@ -91,6 +94,8 @@ class Errors:
     sensor_speed_mps: float
     gps_en: tuple[float, float]
     predicted_en: tuple[float, float]
+    standstill_offset_m: float = 0.0
+    """Distance of the fix from the standstill anchor (0 when the car is not standing)."""
 
 
 @dataclass(frozen=True)
@@ -104,6 +109,8 @@ class Decision:
     deviation_m: float
     static: bool
     """True when a static threshold (not the adaptive one) was exceeded."""
+    by_motion: bool = False
+    """True when a displacement or speed check (not only the standstill one) fired."""
 
     @property
     def anomalous(self) -> bool:
@@ -126,24 +133,29 @@ class Detector:
         self.dbscan = AdaptiveDbscan(calibration.mu0_m, calibration.sigma0_m, calibration.n0,
                                      calibration.epsilon_sigmas)
 
-    def decide(self, e: Errors) -> Decision:
+    def decide(self, e: Errors, learn: bool = True) -> Decision:
+        """Judge one epoch; a clean epoch updates Algorithm 1's state unless ``learn`` is off."""
         cal = self.calibration
         eps = self.dbscan.epsilon
         dev = self.dbscan.deviation(e.displacement_m)
-        static_score = max(e.displacement_m / cal.displacement_threshold_m,
+        motion_score = max(e.displacement_m / cal.displacement_threshold_m,
                            e.speed_mps / cal.speed_threshold_mps)
+        static_score = max(motion_score, e.standstill_offset_m / cal.standstill_threshold_m)
         adaptive_score = dev / eps if self.adaptive and eps > 0 else 0.0
         score = max(static_score, adaptive_score)
+        by_motion = max(motion_score, adaptive_score) > 1.0
         if static_score > 1.0:
-            return Decision(self._classify(e), score, eps, dev, static=True)
+            return Decision(self._classify(e), score, eps, dev, True, by_motion)
         if adaptive_score > 1.0:
-            return Decision(AttackType.SMALL_BIAS, score, eps, dev, static=False)
-        if self.adaptive:
+            return Decision(AttackType.SMALL_BIAS, score, eps, dev, False, by_motion)
+        if self.adaptive and learn:
             self.dbscan.learn(e.displacement_m)
         return Decision(AttackType.NONE, score, eps, dev, static=False)
 
     def _classify(self, e: Errors) -> AttackType:
         moving = self.calibration.moving_speed_mps
+        if e.standstill_offset_m > self.calibration.standstill_threshold_m:
+            return AttackType.STOP
         if e.gps_speed_mps < moving <= e.sensor_speed_mps:
             return AttackType.OVERSHOOT
         if e.sensor_speed_mps < moving <= e.gps_speed_mps:

@@ -50,6 +50,7 @@ class Verdict:
     gps_en: tuple[float, float]
     predicted_en: tuple[float, float]
     heading_known: bool
+    standstill_offset_m: float = 0.0
 
     @property
     def anomalous(self) -> bool:
@@ -62,6 +63,19 @@ class MonitorConfig:
     """Longest interval between two fixes that is still compared."""
     trust_score: float = 0.5
     """A clean epoch teaches the heading/scale references only when its score is below this."""
+    hold_clear_epochs: int = 0
+    """Alarm hold: once flagged, stay flagged (with the onset's type) until this many
+    consecutive epochs score below ``clear_score``. 0 = no hold, the paper's behaviour."""
+    clear_score: float = 0.5
+    standstill_settle_epochs: int = 5
+    """Fixes averaged into the standstill anchor once the speedometer reads 0."""
+
+
+PAPER = MonitorConfig()
+"""The method as published: every epoch judged on its own."""
+GPSGUARD = MonitorConfig(hold_clear_epochs=3)
+"""gpsguard's default: the paper's checks plus a 0.3 s alarm hold (no flicker while the
+vehicle slows down under attack, and the GPS must agree again before the alarm clears)."""
 
 
 class Monitor:
@@ -73,6 +87,9 @@ class Monitor:
         self.reference = reference or OdometryReference()
         self.config = config or MonitorConfig()
         self._last_fix: GpsFix | None = None
+        self._latched = AttackType.NONE
+        self._calm_epochs = 0
+        self._still = _Standstill()
         self._pending_en = [0.0, 0.0]
         self._pending_distance_m = 0.0
         self._pending_s = 0.0
@@ -88,11 +105,18 @@ class Monitor:
         self._pending_distance_m += float(np.sum(np.hypot(body_disp_m[:, 0], body_disp_m[:, 1])))
         self._pending_s += motion.duration_s
         self._pending_speed_sum += motion.speed_mps * motion.duration_s
+        if not motion.stationary:
+            self._still = _Standstill()
         if fix is None:
             if self._pending_s > self.config.max_gap_s:
                 self._lose_gps(motion)
             return None
-        verdict = self._judge(fix) if self._last_fix is not None else None
+        settle = self.config.standstill_settle_epochs
+        # an anchor is only formed from fixes while no alarm is active
+        anchor_ok = self._latched is AttackType.NONE or self._still.n >= settle
+        still_offset = (self._still.offset(fix, settle)
+                        if motion.stationary and anchor_ok else 0.0)
+        verdict = self._judge(fix, still_offset) if self._last_fix is not None else None
         self._last_fix = fix
         self._reset_pending()
         return verdict
@@ -103,7 +127,7 @@ class Monitor:
         self.reference.forget_heading()
         self._reset_pending()
 
-    def _judge(self, fix: GpsFix) -> Verdict:
+    def _judge(self, fix: GpsFix, still_offset_m: float) -> Verdict:
         assert self._last_fix is not None
         dt = self._pending_s
         gps = (fix.east_m - self._last_fix.east_m, fix.north_m - self._last_fix.north_m)
@@ -116,11 +140,35 @@ class Monitor:
             # no absolute heading yet: only the lengths can be compared
             disp_err = abs(math.hypot(*gps) - self.reference.scale * self._pending_distance_m)
         errors = Errors(disp_err, abs(gps_speed - sensor_speed), gps_speed, sensor_speed,
-                        gps, pred)
-        decision = self.detector.decide(errors)
-        if not decision.anomalous and decision.score < self.config.trust_score:
+                        gps, pred, still_offset_m)
+        held = self._latched is not AttackType.NONE
+        decision = self.detector.decide(errors, learn=not held)
+        attack = self._hold(decision)
+        if decision.by_motion:
+            # the fixes jumped: where this standstill is can only be learnt afresh
+            self._still = _Standstill()
+        if attack is AttackType.NONE and decision.score < self.config.trust_score:
             self.reference.learn(gps, pred, dt)
-        return _verdict(fix.t_s, decision, errors, self.reference.heading_known)
+        score = decision.score if attack is decision.attack else max(decision.score, 1.0)
+        return _verdict(fix.t_s, attack, score, decision, errors, self.reference.heading_known)
+
+    def _hold(self, decision: Decision) -> AttackType:
+        """The alarm-hold state machine; returns the attack type to report."""
+        if self.config.hold_clear_epochs <= 0:
+            return decision.attack
+        if decision.anomalous:
+            if self._latched is AttackType.NONE or (decision.static and self._latched is
+                                                    AttackType.SMALL_BIAS):
+                self._latched = decision.attack
+            self._calm_epochs = 0
+            return self._latched
+        if self._latched is AttackType.NONE:
+            return AttackType.NONE
+        self._calm_epochs = self._calm_epochs + 1 if decision.score < self.config.clear_score else 0
+        if self._calm_epochs >= self.config.hold_clear_epochs:
+            self._latched = AttackType.NONE
+            return AttackType.NONE
+        return self._latched
 
     def _lose_gps(self, motion: EpochMotion) -> None:
         self._last_fix = None
@@ -135,9 +183,32 @@ class Monitor:
         self._pending_speed_sum = 0.0
 
 
-def _verdict(t_s: float, d: Decision, e: Errors, heading_known: bool) -> Verdict:
-    return Verdict(t_s=t_s, attack=d.attack, score=d.score,
+class _Standstill:
+    """Where a standing car stopped: the mean of its first fixes after the speedometer read 0.
+
+    A car whose speedometer reads 0 cannot drive off, so every later fix of the standstill
+    must stay near that anchor; the mean of several fixes keeps the anchor's own noise low.
+    """
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.east_sum = 0.0
+        self.north_sum = 0.0
+
+    def offset(self, fix: GpsFix, settle: int) -> float:
+        if self.n < settle:
+            self.n += 1
+            self.east_sum += fix.east_m
+            self.north_sum += fix.north_m
+            return 0.0
+        return math.hypot(fix.east_m - self.east_sum / self.n, fix.north_m - self.north_sum / self.n)
+
+
+def _verdict(t_s: float, attack: AttackType, score: float, d: Decision, e: Errors,
+             heading_known: bool) -> Verdict:
+    return Verdict(t_s=t_s, attack=attack, score=score,
                    displacement_error_m=e.displacement_m, speed_error_mps=e.speed_mps,
                    epsilon_m=d.epsilon_m, deviation_m=d.deviation_m, static=d.static,
                    gps_speed_mps=e.gps_speed_mps, sensor_speed_mps=e.sensor_speed_mps,
-                   gps_en=e.gps_en, predicted_en=e.predicted_en, heading_known=heading_known)
+                   gps_en=e.gps_en, predicted_en=e.predicted_en, heading_known=heading_known,
+                   standstill_offset_m=e.standstill_offset_m)

@@ -1,0 +1,52 @@
+"""gpsguard calibrate: static thresholds and adaptive state (n0, μ0, σ0) from clean sessions."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from gpsguard.artifacts import bundled_path, load_model, save_calibration
+from gpsguard.core.predictor import DeadReckoningPredictor, Predictor
+from gpsguard_tools.calibrate import calibrate, clean_errors, gps_noise_m
+from gpsguard_tools.progress import bar
+from gpsguard_tools.sessions import load_prepared
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("sessions", nargs="+", help="clean HDD sessions (not the training ones)")
+    parser.add_argument("--model", type=Path, default=None,
+                        help="MLP model (.npz); default: the bundled model")
+    parser.add_argument("--out", type=Path, required=True, help="calibration file to write")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    drives = load_prepared(args.sessions, args.quiet)
+    model_path = args.model or bundled_path("model.npz")
+    predictors: list[Predictor] = [load_model(model_path), DeadReckoningPredictor()]
+    sections = {}
+    errors_by_name = {}
+    with bar(len(drives) * len(predictors), "calibrating", "drive", args.quiet) as progress:
+        for predictor in predictors:
+            errors = []
+            for drive in drives:
+                errors.append(clean_errors(drive, predictor))
+                progress.update(1)
+            errors_by_name[predictor.name] = errors
+            sections[predictor.name] = calibrate(errors, predictor)
+    document = {
+        "sessions": [d.name for d in drives],
+        "model": str(model_path.name),
+        "gps_noise_m": gps_noise_m(errors_by_name["dead-reckoning"]),
+        "predictors": sections,
+    }
+    save_calibration(document, args.out)
+    for name, section in sections.items():
+        print(f"{name}: {section['epochs_used']} epochs from {len(drives)} sessions; "
+              f"displacement threshold {section['displacement_threshold_m']:.3f} m "
+              f"(largest clean error {section['max_displacement_error_m']:.3f} m × margin "
+              f"{section['margin_displacement']:.2f}), speed threshold "
+              f"{section['speed_threshold_mps']:.2f} m/s; mu0 {section['mu0_m']:.4f} m, "
+              f"sigma0 {section['sigma0_m']:.4f} m, n0 {section['n0']}")
+    print(f"wrote {args.out}")
+    return 0

@@ -1,0 +1,59 @@
+"""gpsguard defaults: regenerate the bundled model and calibrations from documented seeds.
+
+    synth hdd-like  11 × 20 min, seed 100  → train (200 epochs, seed 0) → model.npz
+    synth hdd-like   5 × 20 min, seed 200  → calibrate                  → calibration.json
+    synth consumer   5 × 20 min, seed 300  → calibrate                  → calibration-consumer.json
+
+Training is deterministic (seeded, single-threaded torch on the CPU), so on the same torch
+build the model comes out bit-for-bit; the evaluation sessions (seeds 0–4) are never used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+from gpsguard.artifacts import bundled_path
+from gpsguard_tools.commands import calibrate as calibrate_cmd
+from gpsguard_tools.commands import synth as synth_cmd
+from gpsguard_tools.commands import train as train_cmd
+
+TRAIN = ("hdd-like", 11, 100)
+CALIBRATE = (("hdd-like", 5, 200, "calibration.json"),
+             ("consumer", 5, 300, "calibration-consumer.json"))
+MINUTES = 20.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out-dir", type=Path, default=None,
+                        help="where to write (default: the package's data folder)")
+    parser.add_argument("--work-dir", type=Path, default=None,
+                        help="where to keep the synthetic sessions (default: a temp folder)")
+    parser.add_argument("--epochs", type=int, default=200, help="training epochs (default 200)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def run(args: argparse.Namespace) -> int:
+    out_dir = args.out_dir or bundled_path("model.npz").parent
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        work = args.work_dir or Path(tmp)
+        train_dir = _synth(work, *TRAIN, args.quiet)
+        model = out_dir / "model.npz"
+        train_cmd.run(argparse.Namespace(sessions=[train_dir], out=model, epochs=args.epochs,
+                                         samples=train_cmd.DEFAULT_SAMPLES, seed=0,
+                                         loss_plot=out_dir / "model.loss.png",
+                                         quiet=args.quiet))
+        for profile, sessions, seed, name in CALIBRATE:
+            cal_dir = _synth(work, profile, sessions, seed, args.quiet)
+            calibrate_cmd.run(argparse.Namespace(sessions=[cal_dir], model=model,
+                                                 out=out_dir / name, quiet=args.quiet))
+    return 0
+
+
+def _synth(work: Path, profile: str, sessions: int, seed: int, quiet: bool) -> Path:
+    out = work / f"{profile}-seed{seed}"
+    synth_cmd.run(argparse.Namespace(out=out, sessions=sessions, minutes=MINUTES,
+                                     profile=profile, seed=seed, quiet=quiet))
+    return out

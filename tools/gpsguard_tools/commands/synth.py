@@ -1,0 +1,29 @@
+"""gpsguard synth: write synthetic drives in HDD format."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from gpsguard_tools.progress import bar
+from gpsguard_tools.synth import PROFILES, synthesize_sessions
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, required=True, help="folder to write sessions into")
+    parser.add_argument("--sessions", type=int, default=5, help="number of sessions (default 5)")
+    parser.add_argument("--minutes", type=float, default=20.0, help="minutes per session")
+    parser.add_argument("--profile", choices=PROFILES, default="hdd-like",
+                        help="sensor profile (default hdd-like)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="batch seed; session i uses seed*1000+i (default 0)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    with bar(args.sessions, "synthesising", "session", args.quiet) as progress:
+        written = synthesize_sessions(args.out, args.sessions, args.minutes, args.profile,
+                                      args.seed, progress=lambda _: progress.update(1))
+    for path in written:
+        print(path)
+    return 0

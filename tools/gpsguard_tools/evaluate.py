@@ -1,0 +1,230 @@
+"""The paper's evaluation protocol, with baselines beside the method.
+
+For each attack type, every session × repeat gets one attack instance at a random onset
+(seeded from ``(seed, session, attack, repeat)``); every detector row runs over the whole
+spoofed session. Per run: per-epoch accuracy, sensitivity, specificity and AUC over all
+epochs with a GPS fix, and the detection delay (onset → first flagged attacked epoch).
+Clean runs give false alarms per hour (alarm onsets per hour of driving).
+Sessions are spread over ``jobs`` worker processes; each worker caches its prepared drives.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gpsguard.artifacts import bundled_path, load_calibration, load_calibration_document, load_model
+from gpsguard.core.detector import Detector
+from gpsguard.core.monitor import GPSGUARD, PAPER, Monitor
+from gpsguard.core.predictor import DeadReckoningPredictor, Predictor
+from gpsguard_tools import attacks, hdd
+from gpsguard_tools.metrics import alarm_onsets, run_metrics
+from gpsguard_tools.prepare import (
+    EpochMonitor,
+    PreparedDrive,
+    epoch_fixes,
+    predict_bodies,
+    prepare_drive,
+    run_monitor,
+)
+
+ROWS = ("gpsguard", "paper", "static-only", "dead-reckoning", "chi2-gate")
+CLEAN = "clean"
+SCALED_RATIO = 1.41 / 1.79
+"""The paper's step-to-threshold ratio, used for small-bias-scaled."""
+
+
+@dataclass(frozen=True)
+class EvalSetup:
+    model_path: Path
+    calibration_path: Path
+    attack_kinds: tuple[str, ...]
+    repeats: int
+    seed: int
+
+
+@dataclass
+class RunRecord:
+    row: str
+    attack: str
+    session: str
+    repeat: int
+    applicable: bool
+    metrics: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class TaskResult:
+    records: list[RunRecord]
+    roc: dict[tuple[str, str], tuple[NDArray[np.bool_], NDArray[np.float64]]]
+    clean_alarms: dict[str, int]
+    clean_hours: float
+    epochs: int
+
+
+class Rows:
+    """Builds a fresh monitor for every detector row, from one model and calibration."""
+
+    def __init__(self, setup: EvalSetup) -> None:
+        self.mlp = load_model(setup.model_path)
+        self.dr = DeadReckoningPredictor()
+        self.cal_mlp = load_calibration(setup.calibration_path, self.mlp)
+        self.cal_dr = load_calibration(setup.calibration_path, self.dr)
+        # the method as published has no standstill check
+        self.cal_paper = replace(self.cal_mlp, standstill_threshold_m=math.inf)
+        self.gps_noise_m = float(load_calibration_document(setup.calibration_path)
+                                 .get("gps_noise_m", 0.05))
+
+    def predictors(self) -> dict[str, Predictor]:
+        return {"mlp": self.mlp, "dead-reckoning": self.dr}
+
+    def scaled_step_m(self) -> float | None:
+        threshold = self.cal_mlp.displacement_threshold_m
+        return SCALED_RATIO * threshold if threshold < 1.41 else None
+
+    def build(self) -> dict[str, tuple[str, Callable[[], EpochMonitor]]]:
+        """Row name → (predictor key, monitor factory)."""
+        from gpsguard_tools.baselines import chi2_gate_monitor
+
+        return {
+            "gpsguard": ("mlp", lambda: Monitor(Detector(self.cal_mlp), config=GPSGUARD)),
+            "paper": ("mlp", lambda: Monitor(Detector(self.cal_paper, paper_types=True),
+                                             config=PAPER)),
+            "static-only": ("mlp", lambda: Monitor(Detector(self.cal_mlp, adaptive=False),
+                                                   config=GPSGUARD)),
+            "dead-reckoning": ("dead-reckoning", lambda: Monitor(Detector(self.cal_dr),
+                                                                 config=GPSGUARD)),
+            "chi2-gate": ("dead-reckoning", lambda: chi2_gate_monitor(self.gps_noise_m)),
+        }
+
+
+def attack_track(drive: PreparedDrive) -> attacks.Track:
+    """Speed per epoch and the clean GPS course (over the last second, held when slow)."""
+    fixes = epoch_fixes(drive, drive.gps_east_m, drive.gps_north_m)
+    en = np.array([(f.east_m, f.north_m) if f else (np.nan, np.nan) for f in fixes])
+    lag = 10
+    d = en[lag:] - en[:-lag]
+    course = np.full(len(fixes), np.nan)
+    moving = np.hypot(d[:, 0], d[:, 1]) > 2.0
+    course[lag:] = np.where(moving, np.arctan2(d[:, 1], d[:, 0]), np.nan)
+    course = _hold(course)
+    return attacks.Track(drive.epoch_t_s, drive.sensor_speed_mps, course, drive.attack_epoch_s)
+
+
+def _hold(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    idx = np.where(np.isfinite(x), np.arange(x.size), 0)
+    np.maximum.accumulate(idx, out=idx)
+    out = x[idx]
+    return np.where(np.isfinite(out), out, 0.0)
+
+
+CACHE_SESSIONS = 8
+_CACHE: dict[str, tuple[PreparedDrive, dict[str, list[NDArray[np.float64] | None]]]] = {}
+_ROWS: dict[EvalSetup, Rows] = {}
+
+
+def _session(path: str, rows: Rows) -> tuple[PreparedDrive,
+                                               dict[str, list[NDArray[np.float64] | None]]]:
+    if path not in _CACHE:
+        drive, _ = hdd.read_drive(path)
+        prepared = prepare_drive(drive)
+        bodies = {k: predict_bodies(prepared, p) for k, p in rows.predictors().items()}
+        if len(_CACHE) >= CACHE_SESSIONS:  # bounded: drop the oldest
+            del _CACHE[next(iter(_CACHE))]
+        _CACHE[path] = (prepared, bodies)
+    return _CACHE[path]
+
+
+def run_task(setup: EvalSetup, session_index: int, path: str, attack: str) -> TaskResult:
+    """All repeats of one attack (or the clean run) on one session, every row."""
+    rows = _ROWS.setdefault(setup, Rows(setup))
+    prepared, bodies = _session(path, rows)
+    factories = rows.build()
+    clean = epoch_fixes(prepared, prepared.gps_east_m, prepared.gps_north_m)
+    has_fix = np.array([f is not None for f in clean])
+    clean_en = _en(clean)
+    result = TaskResult([], {}, {}, 0.0, 0)
+    if attack == CLEAN:
+        for row, (key, factory) in factories.items():
+            run = run_monitor(factory(), prepared, bodies[key], clean)
+            result.clean_alarms[row] = alarm_onsets(run.flagged, run.decided)
+            result.epochs += len(clean)
+        result.clean_hours = float(prepared.epoch_t_s[-1] - prepared.t0_s) / 3600.0
+        return result
+    track = attack_track(prepared)
+    still = attacks.still_at(track, prepared.gps_t_s)
+    kind_index = attacks.ATTACK_KINDS.index(attack)
+    for repeat in range(setup.repeats):
+        rng = np.random.default_rng([setup.seed, session_index, kind_index, repeat])
+        spec = attacks.draw_attack(attack, track, rng, rows.scaled_step_m())
+        if spec is None:
+            result.records += [RunRecord(r, attack, prepared.name, repeat, False)
+                               for r in factories]
+            continue
+        oe, on = attacks.offsets(spec, prepared.gps_t_s, prepared.gps_east_m,
+                                 prepared.gps_north_m, still)
+        spoofed = epoch_fixes(prepared, prepared.gps_east_m + oe, prepared.gps_north_m + on)
+        labels = attacks.epoch_labels(clean_en, _en(spoofed), has_fix)
+        for row, (key, factory) in factories.items():
+            run = run_monitor(factory(), prepared, bodies[key], spoofed)
+            m = run_metrics(run.decided | has_fix, labels.attacked, run.flagged, run.score,
+                            prepared.epoch_t_s, spec.onset_s)
+            result.records.append(RunRecord(row, attack, prepared.name, repeat, True,
+                                            dict(m.__dict__)))
+            scored = has_fix
+            y, s = result.roc.get((row, attack), (np.zeros(0, bool), np.zeros(0)))
+            result.roc[(row, attack)] = (np.concatenate([y, labels.attacked[scored]]),
+                                         np.concatenate([s, run.score[scored]]))
+            result.epochs += len(spoofed)
+    return result
+
+
+def _en(fixes: Sequence[Any]) -> NDArray[np.float64]:
+    return np.array([(f.east_m, f.north_m) if f is not None else (0.0, 0.0) for f in fixes])
+
+
+def evaluate(session_paths: Sequence[Path], setup: EvalSetup, jobs: int,
+             progress: Callable[[], None] | None = None) -> tuple[list[TaskResult], float]:
+    """Run every (session, attack) task; returns the results and the wall time (s)."""
+    tasks = [(i, str(p), a) for i, p in enumerate(session_paths)
+             for a in (*setup.attack_kinds, CLEAN)]
+    start = time.perf_counter()
+    results = []
+    if jobs <= 1:
+        for i, p, a in tasks:
+            results.append(run_task(setup, i, p, a))
+            if progress:
+                progress()
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = [pool.submit(run_task, setup, i, p, a) for i, p, a in tasks]
+            for fut in futures:
+                results.append(fut.result())
+                if progress:
+                    progress()
+    return results, time.perf_counter() - start
+
+
+def default_setup(model: Path | None, calibration: Path | None, repeats: int, seed: int,
+                  attack_kinds: Sequence[str] | None = None) -> EvalSetup:
+    model_path = model or bundled_path("model.npz")
+    calibration_path = calibration or bundled_path("calibration.json")
+    kinds = tuple(attack_kinds) if attack_kinds else attacks.ATTACK_KINDS
+    return EvalSetup(model_path, calibration_path, kinds, repeats, seed)
+
+
+def default_jobs() -> int:
+    return max(1, min(len(os.sched_getaffinity(0)), 8))
+
+
+def finite(x: float) -> float | None:
+    return None if x is None or math.isnan(x) else float(x)

@@ -1,0 +1,78 @@
+"""Per-run detection metrics: the paper's per-epoch accuracy, plus AUC, delay, false alarms."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+@dataclass(frozen=True)
+class RunMetrics:
+    accuracy: float
+    sensitivity: float
+    specificity: float
+    auc: float
+    detection_delay_s: float
+    """Onset → first flagged attacked epoch; NaN when the attack was never flagged."""
+    attacked_epochs: int
+    scored_epochs: int
+
+
+def roc_auc(labels: NDArray[np.bool_], scores: NDArray[np.float64]) -> float:
+    """Area under the ROC curve (Mann–Whitney, ties counted half); NaN without both classes."""
+    pos, neg = int(labels.sum()), int((~labels).sum())
+    if pos == 0 or neg == 0:
+        return math.nan
+    order = np.argsort(scores, kind="mergesort")
+    s = scores[order]
+    ranks = np.empty(s.size)
+    # average ranks over ties
+    _, start, counts = np.unique(s, return_index=True, return_counts=True)
+    for first, count in zip(start, counts, strict=True):
+        ranks[first:first + count] = first + (count + 1) / 2.0
+    rank_of = np.empty(s.size)
+    rank_of[order] = ranks
+    return float((rank_of[labels].sum() - pos * (pos + 1) / 2.0) / (pos * neg))
+
+
+def run_metrics(scored: NDArray[np.bool_], attacked: NDArray[np.bool_],
+                flagged: NDArray[np.bool_], scores: NDArray[np.float64],
+                epoch_t_s: NDArray[np.float64], onset_s: float) -> RunMetrics:
+    """Metrics over the ``scored`` epochs (those with a GPS fix) of one run."""
+    y = attacked[scored]
+    f = flagged[scored]
+    tp = int(np.sum(y & f))
+    tn = int(np.sum(~y & ~f))
+    pos, neg = int(y.sum()), int((~y).sum())
+    hits = np.flatnonzero(attacked & flagged & scored)
+    delay = float(epoch_t_s[hits[0]] - onset_s) if hits.size else math.nan
+    return RunMetrics(
+        accuracy=(tp + tn) / max(1, y.size),
+        sensitivity=tp / pos if pos else math.nan,
+        specificity=tn / neg if neg else math.nan,
+        auc=roc_auc(y, scores[scored]),
+        detection_delay_s=delay,
+        attacked_epochs=pos,
+        scored_epochs=int(y.size),
+    )
+
+
+def alarm_onsets(flagged: NDArray[np.bool_], scored: NDArray[np.bool_]) -> int:
+    """Number of alarms: runs of flagged epochs, counted by their rising edges."""
+    f = flagged[scored].astype(np.int8)
+    return int(np.sum(np.diff(np.concatenate(([0], f))) == 1))
+
+
+def summarise(values: list[float]) -> dict[str, float | None]:
+    arr = np.asarray([v for v in values if not math.isnan(v)])
+    if arr.size == 0:
+        return {"mean": None, "std": None}
+    return {"mean": float(arr.mean()), "std": float(arr.std())}
+
+
+def median(values: list[float]) -> float | None:
+    arr = np.asarray([v for v in values if not math.isnan(v)])
+    return float(np.median(arr)) if arr.size else None

@@ -1,0 +1,125 @@
+"""Aggregation of evaluation runs into report.json, report.md and the ROC plot."""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gpsguard_tools.evaluate import ROWS, TaskResult
+from gpsguard_tools.metrics import median, summarise
+
+PAPER_TABLE2 = {"turn-by-turn": 98.62, "stop": 99.96, "overshoot": 99.88, "small-bias": 98.38}
+METRICS = ("accuracy", "sensitivity", "specificity", "auc")
+
+
+def build_report(results: Sequence[TaskResult], profile: str, sessions: Sequence[str],
+                 attack_kinds: Sequence[str], seconds: float, extra: dict[str, Any]) -> dict[str, Any]:
+    by_key: dict[tuple[str, str], list[dict[str, float]]] = defaultdict(list)
+    not_applicable: dict[tuple[str, str], int] = defaultdict(int)
+    for result in results:
+        for rec in result.records:
+            if rec.applicable:
+                by_key[(rec.row, rec.attack)].append(rec.metrics)
+            else:
+                not_applicable[(rec.row, rec.attack)] += 1
+    detectors: dict[str, dict[str, Any]] = {}
+    for row in ROWS:
+        detectors[row] = {}
+        for attack in attack_kinds:
+            runs = by_key.get((row, attack), [])
+            entry: dict[str, Any] = {m: summarise([r[m] for r in runs]) for m in METRICS}
+            entry["detection_delay_s"] = {"median": median([r["detection_delay_s"] for r in runs])}
+            entry["runs"] = len(runs)
+            entry["not_applicable"] = not_applicable.get((row, attack), 0)
+            entry["missed_runs"] = sum(1 for r in runs if math.isnan(r["detection_delay_s"]))
+            detectors[row][attack] = entry
+    hours = sum(r.clean_hours for r in results)
+    alarms: dict[str, int] = defaultdict(int)
+    for r in results:
+        for row, n in r.clean_alarms.items():
+            alarms[row] += n
+    epochs = sum(r.epochs for r in results)
+    return {
+        "profile": profile,
+        "sessions": list(sessions),
+        "detectors": detectors,
+        "clean": {row: {"false_alarms_per_hour": alarms[row] / hours if hours else None,
+                        "false_alarms": alarms[row], "hours": hours} for row in ROWS},
+        "timing": {"evaluate_seconds": seconds, "epochs": epochs,
+                   "epochs_per_second_per_core": epochs / seconds / max(1, extra.get("jobs", 1))},
+        "machine": f"{platform.machine()}, {platform.python_implementation()} "
+                   f"{platform.python_version()}",
+        **extra,
+    }
+
+
+def _pct(stat: dict[str, float | None]) -> str:
+    mean, std = stat.get("mean"), stat.get("std")
+    if mean is None:
+        return "n/a"
+    return f"{100 * mean:.2f} ± {100 * (std or 0):.2f}"
+
+
+def report_markdown(report: dict[str, Any]) -> str:
+    attacks = list(next(iter(report["detectors"].values())).keys())
+    lines = [f"# Evaluation — profile {report['profile']}", "",
+             f"Sessions: {', '.join(report['sessions'])}; {report.get('repeats')} repeats, "
+             f"seed {report.get('seed')}.", "",
+             "Accuracy / sensitivity / specificity in % (mean ± std over runs), AUC, "
+             "median detection delay.", ""]
+    lines += ["| detector | attack | accuracy | sensitivity | specificity | AUC | delay (s) |"
+              " runs | missed |", "|---|---|---|---|---|---|---|---|---|"]
+    for row, per_attack in report["detectors"].items():
+        for attack in attacks:
+            e = per_attack[attack]
+            auc = e["auc"]["mean"]
+            delay = e["detection_delay_s"]["median"]
+            lines.append(f"| {row} | {attack} | {_pct(e['accuracy'])} | {_pct(e['sensitivity'])}"
+                         f" | {_pct(e['specificity'])} | "
+                         f"{'n/a' if auc is None else f'{auc:.4f}'} | "
+                         f"{'n/a' if delay is None else f'{delay:.2f}'} | {e['runs']} | "
+                         f"{e['missed_runs']} |")
+    lines += ["", "## Against the paper's Table 2 (accuracy %)", "",
+              "| attack | paper | gpsguard | static-only | dead-reckoning | chi2-gate |",
+              "|---|---|---|---|---|---|"]
+    for attack, paper in PAPER_TABLE2.items():
+        cells = []
+        for row in ROWS:
+            mean = report["detectors"][row].get(attack, {}).get("accuracy", {}).get("mean")
+            cells.append("n/a" if mean is None else f"{100 * mean:.2f}")
+        lines.append(f"| {attack} | {paper:.2f} | " + " | ".join(cells) + " |")
+    lines += ["", "## Clean drives", "", "| detector | false alarms | per hour |", "|---|---|---|"]
+    for row, c in report["clean"].items():
+        per_hour = c["false_alarms_per_hour"]
+        lines.append(f"| {row} | {c['false_alarms']} in {c['hours']:.2f} h | "
+                     f"{'n/a' if per_hour is None else f'{per_hour:.2f}'} |")
+    t = report["timing"]
+    lines += ["", f"Wall time {t['evaluate_seconds']:.1f} s for {t['epochs']:,} epoch updates "
+              f"({t['epochs_per_second_per_core']:,.0f} epochs/s per core) on "
+              f"{report['machine']}."]
+    if report.get("command"):
+        lines += ["", f"Command: `{report['command']}`"]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(report: dict[str, Any], results: Sequence[TaskResult], report_dir: Path) -> None:
+    report_dir.mkdir(parents=True, exist_ok=True)
+    (report_dir / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
+    (report_dir / "report.md").write_text(report_markdown(report))
+    from gpsguard_tools.plots import plot_roc, roc_points
+
+    pooled: dict[str, dict[str, tuple[Any, Any]]] = defaultdict(dict)
+    keys = sorted({k for r in results for k in r.roc})
+    for row, attack in keys:
+        parts = [r.roc[(row, attack)] for r in results if (row, attack) in r.roc]
+        y = np.concatenate([p[0] for p in parts])
+        s = np.concatenate([p[1] for p in parts])
+        pooled[row][attack] = roc_points(y, s)
+    plot_roc(pooled, report_dir / "roc.png", f"ROC per attack — {report['profile']}")
