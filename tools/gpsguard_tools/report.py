@@ -87,8 +87,8 @@ def report_markdown(report: dict[str, Any]) -> str:
                          f"{'n/a' if delay is None else f'{delay:.2f}'} | {e['runs']} | "
                          f"{e['missed_runs']} |")
     lines += ["", "## Against the paper's Table 2 (accuracy %)", "",
-              "| attack | paper | gpsguard | static-only | dead-reckoning | chi2-gate |",
-              "|---|---|---|---|---|---|"]
+              "| attack | published | " + " | ".join(ROWS) + " |",
+              "|---|---|" + "---|" * len(ROWS)]
     for attack, paper in PAPER_TABLE2.items():
         cells = []
         for row in ROWS:
