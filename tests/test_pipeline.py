@@ -1,0 +1,81 @@
+"""The detection pipeline end to end: heading bias, clean drives, and a short evaluate run."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gpsguard.artifacts import bundled_path, load_calibration, load_model
+from gpsguard.cli import main
+from gpsguard.core.detector import Detector
+from gpsguard.core.monitor import GPSGUARD, Monitor
+from gpsguard.core.motion import FrontEndConfig
+from gpsguard.core.reference import OdometryReference, ReferenceConfig
+from gpsguard_tools.drive import Drive
+from gpsguard_tools.prepare import epoch_fixes, predict_bodies, prepare_drive, run_monitor
+from gpsguard_tools.synth import synthesize_drive
+
+BIAS_DPS = 0.3
+
+
+def drive_with_yaw_bias(seed: int, minutes: float, bias_dps: float) -> Drive:
+    """A synthetic drive whose gyro reads ``bias_dps`` (deg/s, HDD sign) when standing."""
+    drive = synthesize_drive(seed, minutes)
+    speed_at_yaw = np.interp(drive.yaw_t_s, drive.speed_t_s, drive.speed_kmh)
+    standing = drive.yaw_rate_dps_cw[speed_at_yaw == 0.0].mean()
+    return replace(drive, yaw_rate_dps_cw=drive.yaw_rate_dps_cw + (bias_dps - standing))
+
+
+def flagged_epochs(drive: Drive, front_end: FrontEndConfig | None = None,
+                   reference: ReferenceConfig | None = None) -> int:
+    model = load_model(bundled_path("model.npz"))
+    calibration = load_calibration(bundled_path("calibration.json"), model)
+    prepared = prepare_drive(drive, front_end)
+    monitor = Monitor(Detector(calibration), OdometryReference(reference), GPSGUARD)
+    fixes = epoch_fixes(prepared, prepared.gps_east_m, prepared.gps_north_m)
+    run = run_monitor(monitor, prepared, predict_bodies(prepared, model), fixes)
+    return int(run.flagged.sum())
+
+
+@pytest.fixture(scope="module")
+def biased_drive() -> Drive:
+    return drive_with_yaw_bias(seed=31, minutes=30.0, bias_dps=BIAS_DPS)
+
+
+@pytest.mark.slow
+def test_thirty_minutes_with_a_03_dps_gyro_bias_raise_no_false_alarm(biased_drive: Drive) -> None:
+    assert flagged_epochs(biased_drive) == 0
+
+
+@pytest.mark.slow
+def test_without_the_heading_reference_the_same_drive_false_alarms(biased_drive: Drive) -> None:
+    # the control: integrated yaw alone drifts 540 degrees in 30 minutes
+    frozen = ReferenceConfig(heading_gain=0.0, bias_gain=0.0, scale_gain=0.0)
+    assert flagged_epochs(biased_drive, FrontEndConfig(bias_gain=0.0), frozen) > 100
+
+
+def test_short_end_to_end_evaluate_writes_the_report(tmp_path: Path) -> None:
+    sessions = tmp_path / "sessions"
+    assert main(["synth", "--out", str(sessions), "--sessions", "1", "--minutes", "4",
+                 "--seed", "7", "--quiet"]) == 0
+    out = tmp_path / "report"
+    assert main(["evaluate", str(sessions), "--repeats", "1", "--jobs", "1", "--report-dir",
+                 str(out), "--quiet", "--attacks", "turn-by-turn", "stop", "small-bias"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["profile"] == "hdd-like"
+    assert set(report["detectors"]) == {"gpsguard", "paper", "static-only", "dead-reckoning",
+                                        "chi2-gate"}
+    for row in report["detectors"].values():
+        for attack, entry in row.items():
+            if entry["runs"]:
+                for metric in ("accuracy", "sensitivity", "specificity", "auc"):
+                    assert 0.0 <= entry[metric]["mean"] <= 1.0, (attack, metric)
+    small_bias = report["detectors"]["gpsguard"]["small-bias"]
+    assert small_bias["runs"] == 1 and small_bias["sensitivity"]["mean"] > 0.95
+    assert report["clean"]["gpsguard"]["false_alarms"] == 0
+    assert (out / "report.md").read_text().startswith("# Evaluation")
+    assert (out / "roc.png").stat().st_size > 10_000
