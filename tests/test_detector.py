@@ -60,13 +60,24 @@ def test_static_rules_as_in_the_paper() -> None:
 def test_below_static_the_adaptive_detector_flags_small_bias_and_does_not_learn_it() -> None:
     det = Detector(CAL)
     before = det.dbscan.state()
-    verdict = det.decide(errors(1.41, 10.0, 10.0))  # under 1.79, but 11 sigma from mu
+    # a (1 m, 1 m) step on top of a 1 m displacement: 1.41 m, under 1.79 but 11 sigma from mu
+    verdict = det.decide(errors(1.41, 10.0, 10.0, gps=(2.0, 1.0), pred=(1.0, 0.0)))
     assert verdict.attack is AttackType.SMALL_BIAS and not verdict.static
     assert det.dbscan.state() == before
     assert verdict.score == pytest.approx((1.41 - 0.3) / 0.5)
     clean = det.decide(errors(0.35, 10.0, 10.0))
     assert clean.attack is AttackType.NONE
     assert det.dbscan.n == 120_001
+
+
+def test_the_paper_types_every_adaptive_anomaly_as_small_bias() -> None:
+    det = Detector(CAL, paper_types=True)
+    turned = (math.cos(math.radians(60)), math.sin(math.radians(60)))
+    assert det.decide(errors(1.0, 10.0, 10.0, gps=turned, pred=(1, 0))).attack is \
+        AttackType.SMALL_BIAS
+    # gpsguard names the same epoch by its shape: the GPS turned away at the sensor speed
+    assert Detector(CAL).decide(errors(1.0, 10.0, 10.0, gps=turned, pred=(1, 0))).attack is \
+        AttackType.TURN_BY_TURN
 
 
 def test_static_only_never_runs_algorithm1() -> None:

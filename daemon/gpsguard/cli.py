@@ -13,6 +13,10 @@ from collections.abc import Sequence
 
 # name -> (module, one-line help). Each module defines add_arguments(parser) and run(args).
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("gpsguard.commands.run", "the service: CAN + serial GPS in, alerts and fault log out"),
+    "demo": ("gpsguard_tools.commands.demo", "the daemon on a virtual bus replaying a drive with attacks"),
+    "gps-check": ("gpsguard.commands.gps_check", "check an NMEA file or serial port"),
+    "faults": ("gpsguard.commands.faults", "list, show and plot fault-log events"),
     "synth": ("gpsguard_tools.commands.synth", "write synthetic drives in HDD format"),
     "train": ("gpsguard_tools.commands.train", "train the displacement MLP (needs torch)"),
     "calibrate": ("gpsguard_tools.commands.calibrate", "thresholds and adaptive state from clean drives"),
@@ -35,7 +39,9 @@ def _load(name: str) -> object:
 
 
 def build_parser(chosen: str | None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="gpsguard", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="gpsguard", description="GPS spoofing detection: the GPS checked against the "
+        "vehicle's own speed and yaw rate.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)

@@ -120,9 +120,10 @@ class Decision:
 class Detector:
     """Static thresholds, then (unless ``adaptive`` is off) Algorithm 1.
 
-    ``paper_types`` keeps the paper's three rules for typing a static anomaly; otherwise
-    a turn-by-turn is only called when the GPS turned away at the sensor speed, and a GPS
-    that is off by more than a turn explains is a (large) biased step.
+    ``paper_types`` keeps the paper's rules: a static anomaly is overshoot, stop or
+    turn-by-turn, an adaptive one is small-bias. Otherwise every anomaly is typed by the
+    shape of the disagreement (see ``_classify``), so an attack is named right from the
+    first epoch that flags it, whichever check fires first.
     """
 
     def __init__(self, calibration: Calibration, adaptive: bool = True,
@@ -147,7 +148,8 @@ class Detector:
         if static_score > 1.0:
             return Decision(self._classify(e), score, eps, dev, True, by_motion)
         if adaptive_score > 1.0:
-            return Decision(AttackType.SMALL_BIAS, score, eps, dev, False, by_motion)
+            attack = AttackType.SMALL_BIAS if self.paper_types else self._classify(e)
+            return Decision(attack, score, eps, dev, False, by_motion)
         if self.adaptive and learn:
             self.dbscan.learn(e.displacement_m)
         return Decision(AttackType.NONE, score, eps, dev, static=False)
@@ -162,10 +164,13 @@ class Detector:
             return AttackType.STOP
         if self.paper_types:
             return AttackType.TURN_BY_TURN
-        if e.sensor_speed_mps - e.gps_speed_mps > self.calibration.speed_threshold_mps:
-            return AttackType.OVERSHOOT
+        # the shape of the disagreement: a turn keeps the length and changes the direction,
+        # an overshoot keeps the direction and shortens the length, a biased step does neither
         gps_len = math.hypot(*e.gps_en)
         pred_len = math.hypot(*e.predicted_en)
-        if abs(gps_len - pred_len) <= 0.25 * e.displacement_m and gps_len > 0 and pred_len > 0:
+        longer = gps_len - pred_len
+        if abs(longer) <= 0.25 * e.displacement_m and gps_len > 0 and pred_len > 0:
             return AttackType.TURN_BY_TURN
+        if longer < -0.75 * e.displacement_m:
+            return AttackType.OVERSHOOT
         return AttackType.SMALL_BIAS

@@ -1,0 +1,60 @@
+"""gpsguard run: the service. CAN + serial GPS in, alert frames and fault log out."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+from pathlib import Path
+from types import FrameType
+
+from gpsguard.config import EX_CONFIG, ConfigError, load_config
+from gpsguard.logsetup import setup_logging
+
+log = logging.getLogger("gpsguard")
+EX_UNAVAILABLE = 69
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, default=Path("/etc/gpsguard/gpsguard.toml"),
+                        help="config file (default /etc/gpsguard/gpsguard.toml)")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        print(f"gpsguard: {exc}", file=sys.stderr)
+        return EX_CONFIG
+    setup_logging(config.log.level)
+    import serial
+
+    from gpsguard.runtime.assemble import build_daemon, input_decoder, open_bus, systemd_environment
+    from gpsguard.runtime.clock import SystemClock
+
+    try:
+        bus = open_bus(config, input_decoder(config))
+    except (OSError, ValueError, ImportError) as exc:
+        log.error("cannot open CAN %s/%s: %s", config.can.interface, config.can.channel, exc)
+        return EX_UNAVAILABLE
+    try:
+        port = serial.Serial(config.gps.port, config.gps.baud, timeout=0.05)
+    except (OSError, ValueError) as exc:
+        log.error("cannot open GPS port %s: %s", config.gps.port, exc)
+        bus.shutdown()
+        return EX_UNAVAILABLE
+    watchdog, notify_socket = systemd_environment()
+    daemon = build_daemon(config, bus, port, SystemClock(), watchdog, notify_socket)
+
+    def stop(signum: int, _frame: FrameType | None) -> None:
+        log.info("signal %d: stopping", signum)
+        daemon.stop()
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    try:
+        return daemon.run()
+    finally:
+        port.close()
+        bus.shutdown()

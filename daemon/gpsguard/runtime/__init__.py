@@ -1,0 +1,1 @@
+"""The daemon's runtime: live inputs → the detection core → CAN frames and the fault log."""

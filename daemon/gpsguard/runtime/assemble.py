@@ -1,0 +1,69 @@
+"""Building a Daemon from a Config: the one place that wires the parts together.
+
+``gpsguard run`` opens the real endpoints (SocketCAN, the serial port) and calls this;
+``gpsguard demo`` and the integration tests pass a virtual bus, a pty and a scaled clock.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import can
+
+from gpsguard.config import Config, load_dbc, load_detector
+from gpsguard.core.detector import Detector
+from gpsguard.core.monitor import GPSGUARD, PAPER, Monitor
+from gpsguard.core.predictor import MlpPredictor
+from gpsguard.faultlog import new_event_id
+from gpsguard.frames import FrameCodec
+from gpsguard.runtime.can_input import CanDecoder, SignalSpec
+from gpsguard.runtime.clock import Clock
+from gpsguard.runtime.notify import SystemdNotifier
+from gpsguard.runtime.pipeline import LivePipeline
+from gpsguard.runtime.recorder import FaultRecorder
+from gpsguard.runtime.service import Daemon, Schedule, SerialPort
+
+
+def input_decoder(config: Config) -> CanDecoder:
+    db = load_dbc(config)
+    speed = SignalSpec(config.can.speed.message, config.can.speed.signal, config.can.speed.unit)
+    yaw = SignalSpec(config.can.yaw_rate.message, config.can.yaw_rate.signal,
+                     config.can.yaw_rate.unit, config.can.yaw_rate.positive)
+    return CanDecoder(db, speed, yaw)
+
+
+def detector_parts(config: Config) -> tuple[MlpPredictor, Monitor, Path]:
+    model, calibration = load_detector(config)
+    calibration_path = Path(config.detector.calibration)
+    if config.detector.mode == "paper":
+        monitor = Monitor(Detector(calibration, paper_types=True), config=PAPER)
+    else:
+        monitor = Monitor(Detector(calibration), config=GPSGUARD)
+    return model, monitor, calibration_path
+
+
+def open_bus(config: Config, decoder: CanDecoder) -> can.BusABC:
+    """The bus from our config only (``ignore_config``), filtered to the input ids."""
+    return can.Bus(can_filters=decoder.filters(), **config.can.bus_kwargs())
+
+
+def build_daemon(config: Config, bus: can.BusABC, serial: SerialPort, clock: Clock,
+                 watchdog_usec: str | None = None, notify_socket: str | None = None) -> Daemon:
+    decoder = input_decoder(config)
+    model, monitor, calibration_path = detector_parts(config)
+    pipeline = LivePipeline(monitor, model, config.can.speed.stale_after_s,
+                            config.can.yaw_rate.stale_after_s, config.gps.latency_s)
+    codec = FrameCodec(None, config.output.alert_id, config.output.status_id)
+    recorder = FaultRecorder(config, model.identity, calibration_path, monitor, clock.wall)
+    watchdog_s = int(watchdog_usec) / 1e6 / 2.0 if watchdog_usec else None
+    schedule = Schedule(alert_period_s=1.0 / config.output.alert_rate_hz,
+                        watchdog_period_s=watchdog_s)
+    return Daemon(bus, serial, pipeline, decoder, codec, recorder, clock,
+                  SystemdNotifier(notify_socket), config.gps.stale_after_s, schedule,
+                  lambda: new_event_id(clock.wall()))
+
+
+def systemd_environment() -> tuple[str | None, str | None]:
+    """(WATCHDOG_USEC, NOTIFY_SOCKET): read once, at the edge, by ``gpsguard run``."""
+    return os.environ.get("WATCHDOG_USEC"), os.environ.get("NOTIFY_SOCKET")

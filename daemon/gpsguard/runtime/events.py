@@ -1,0 +1,68 @@
+"""From verdicts to the daemon's outward state: alarm onsets and clears, and the STATUS state."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from gpsguard.core.detector import AttackType
+from gpsguard.core.monitor import Verdict
+from gpsguard.frames import DaemonState
+
+
+@dataclass
+class Event:
+    """One alarm, from onset to clear."""
+
+    event_id: str
+    attack: AttackType
+    onset_s: float
+    max_score: float
+    epochs: int = 1
+
+
+class StateTracker:
+    """Keeps the current state and turns verdicts into onset/clear transitions."""
+
+    def __init__(self, gps_stale_s: float) -> None:
+        self.gps_stale_s = gps_stale_s
+        self.state = DaemonState.STARTING
+        self.event: Event | None = None
+        self.last_fix_s: float | None = None
+        self.can_stale = False
+
+    def on_epoch(self, t_s: float, gps_valid: bool, can_stale: bool) -> None:
+        if gps_valid:
+            self.last_fix_s = t_s
+        self.can_stale = can_stale
+        self._refresh(t_s)
+
+    def on_verdict(self, verdict: Verdict, new_event_id: str) -> tuple[str, Event] | None:
+        """Returns ("onset" | "clear", event) on a transition."""
+        transition = None
+        if verdict.anomalous and self.event is None:
+            self.event = Event(new_event_id, verdict.attack, verdict.t_s, verdict.score)
+            transition = ("onset", self.event)
+        elif verdict.anomalous and self.event is not None:
+            self.event.max_score = max(self.event.max_score, verdict.score)
+            self.event.epochs += 1
+        elif not verdict.anomalous and self.event is not None:
+            transition = ("clear", self.event)
+            self.event = None
+        self._refresh(verdict.t_s)
+        return transition
+
+    def tick(self, now_s: float) -> None:
+        self._refresh(now_s)
+
+    def _refresh(self, now_s: float) -> None:
+        if self.event is not None:
+            self.state = DaemonState.SPOOFING
+        elif self.can_stale:
+            self.state = DaemonState.CAN_STALE
+        elif self.last_fix_s is None:
+            self.state = (DaemonState.STARTING if self.state is DaemonState.STARTING
+                          else DaemonState.GPS_UNAVAILABLE)
+        elif now_s - self.last_fix_s > self.gps_stale_s:
+            self.state = DaemonState.GPS_UNAVAILABLE
+        else:
+            self.state = DaemonState.OK

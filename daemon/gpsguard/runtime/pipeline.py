@@ -1,0 +1,115 @@
+"""The live pipeline: decoded CAN samples and NMEA epochs in, Verdicts out. Pure logic.
+
+Each GPS epoch is placed on the daemon clock (``timebase``), the time since the previous
+epoch is cut into 0.1 s steps, and each step's 10 grid samples (at the middles of their
+10 ms slots) are taken from the CAN ring buffers. Every step goes through the same
+front end, predictor and monitor that ``gpsguard evaluate`` runs; the fix is given to the
+last step. A receiver slower than 10 Hz therefore gets the predicted displacement summed
+over the consecutive windows between its fixes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from gpsguard.core.align import GRID_DT_S, WINDOW_SAMPLES
+from gpsguard.core.geo import LocalFrame
+from gpsguard.core.monitor import GpsFix, Monitor, Verdict
+from gpsguard.core.motion import MotionFrontEnd
+from gpsguard.core.predictor import Predictor
+from gpsguard.nmea import GpsEpoch
+from gpsguard.runtime.buffers import SignalBuffer
+from gpsguard.runtime.timebase import UtcTracker
+
+STEP_S = WINDOW_SAMPLES * GRID_DT_S
+MAX_STEPS = 30
+"""More than 3 s since the previous epoch: the GPS was lost; start again from this fix."""
+
+
+@dataclass(frozen=True)
+class EpochResult:
+    """What one GPS epoch produced."""
+
+    t_s: float
+    """The epoch's time on the daemon clock."""
+    verdict: Verdict | None
+    gps_valid: bool
+    can_stale: bool
+
+
+class LivePipeline:
+    """Owns the CAN buffers, the UTC mapping and the monitor; fed by the daemon's edge."""
+
+    def __init__(self, monitor: Monitor, predictor: Predictor, speed_stale_s: float,
+                 yaw_stale_s: float, gps_latency_s: float = 0.0) -> None:
+        self.monitor = monitor
+        self.predictor = predictor
+        self.front_end = MotionFrontEnd()
+        self.speed = SignalBuffer(speed_stale_s)
+        self.yaw_rate = SignalBuffer(yaw_stale_s)
+        self.gps_latency_s = gps_latency_s
+        self.utc = UtcTracker()
+        self.frame: LocalFrame | None = None
+        self._last_epoch_s: float | None = None
+        self.dropped_epochs = 0
+
+    def on_speed(self, t_s: float, speed_mps: float) -> None:
+        self.speed.append(t_s, speed_mps)
+
+    def on_yaw_rate(self, t_s: float, yaw_rate_rps_left: float) -> None:
+        self.yaw_rate.append(t_s, yaw_rate_rps_left)
+
+    def on_gps(self, epoch: GpsEpoch) -> EpochResult | None:
+        """Process one NMEA epoch; None when it is a duplicate or out of order."""
+        t_fix = self.utc.map(epoch.utc_time_s, epoch.receive_s) - self.gps_latency_s
+        fix = self._fix(epoch, t_fix)
+        if self._last_epoch_s is None:
+            self._last_epoch_s = t_fix
+            return EpochResult(t_fix, None, fix is not None, False)
+        steps = int(round((t_fix - self._last_epoch_s) / STEP_S))
+        if steps <= 0:
+            self.dropped_epochs += 1
+            return None
+        start = self._last_epoch_s
+        self._last_epoch_s = t_fix
+        if steps > MAX_STEPS:
+            self.monitor.sensors_lost()
+            steps, start = 1, t_fix - STEP_S
+        return self._run_steps(start, t_fix, steps, fix)
+
+    def _run_steps(self, start: float, end: float, steps: int, fix: GpsFix | None) -> EpochResult:
+        step = (end - start) / steps
+        verdict = None
+        stale = False
+        for j in range(steps):
+            t0 = start + j * step
+            grid = np.asarray(t0 + (np.arange(WINDOW_SAMPLES) + 0.5) * (step / WINDOW_SAMPLES),
+                              dtype=np.float64)
+            speed, ok_v = self.speed.sample(grid)
+            yaw, ok_w = self.yaw_rate.sample(grid)
+            if not (ok_v.all() and ok_w.all()):
+                self.monitor.sensors_lost()
+                stale = True
+                continue
+            motion = self.front_end.process(speed, yaw)
+            body = self.predictor.predict_body(motion.features)
+            verdict = self.monitor.update(motion, body, fix if j == steps - 1 else None)
+        return EpochResult(end, verdict, fix is not None, stale)
+
+    def _fix(self, epoch: GpsEpoch, t_fix: float) -> GpsFix | None:
+        if not epoch.valid or epoch.lat_deg is None or epoch.lon_deg is None:
+            return None
+        if self.frame is None or _far(self.frame, epoch.lat_deg, epoch.lon_deg):
+            self.frame = LocalFrame(epoch.lat_deg, epoch.lon_deg)
+            self.monitor.restart_gps()  # a new frame: no displacement across it
+        east, north = self.frame.to_east_north(epoch.lat_deg, epoch.lon_deg)
+        # speed is derived from the fixes, as in calibration (HDD has no Doppler speed)
+        return GpsFix(t_fix, float(east), float(north))
+
+
+def _far(frame: LocalFrame, lat_deg: float, lon_deg: float) -> bool:
+    return (abs(lat_deg - frame.origin_lat_deg) > 0.5
+            or abs(math.remainder(lon_deg - frame.origin_lon_deg, 360.0)) > 0.5)

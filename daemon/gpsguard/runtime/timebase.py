@@ -1,0 +1,52 @@
+"""Putting CAN frames and GPS epochs on the daemon's one clock (monotonic seconds).
+
+Frame timestamps come from the bus (SocketCAN stamps frames with the wall clock), GPS
+epochs carry UTC time of day. Each is mapped onto the daemon's clock by an offset that is
+the smallest (receive time − source time) seen over a sliding window: the smallest delay
+is the closest to the true one, so jitter in delivery does not move the mapping. A jump
+of the source clock (a wall-clock change, a leap second, a receiver restart) shows up as
+an offset far from the estimate and restarts it, so no interval is ever taken from a
+clock that jumped.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+DAY_S = 86_400.0
+
+
+class OffsetTracker:
+    """Sliding-minimum estimate of ``receive − source`` for one time source."""
+
+    def __init__(self, window: int = 200, jump_s: float = 1.0) -> None:
+        self.window = window
+        self.jump_s = jump_s
+        self._recent: deque[float] = deque(maxlen=window)
+        self.offset_s: float | None = None
+        self.resets = 0
+
+    def update(self, source_s: float, receive_s: float) -> float:
+        """Fold in one observation; returns the source time mapped onto the receive clock."""
+        observed = receive_s - source_s
+        if self.offset_s is not None and abs(observed - self.offset_s) > self.jump_s:
+            self._recent.clear()
+            self.resets += 1
+        self._recent.append(observed)
+        self.offset_s = min(self._recent)
+        return source_s + self.offset_s
+
+
+class UtcTracker(OffsetTracker):
+    """GPS UTC time of day → daemon clock, unwrapping midnight."""
+
+    def __init__(self, window: int = 50, jump_s: float = 1.0) -> None:
+        super().__init__(window, jump_s)
+        self._day_base = 0.0
+        self._last_utc: float | None = None
+
+    def map(self, utc_time_of_day_s: float, receive_s: float) -> float:
+        if self._last_utc is not None and utc_time_of_day_s < self._last_utc - DAY_S / 2:
+            self._day_base += DAY_S  # midnight
+        self._last_utc = utc_time_of_day_s
+        return self.update(self._day_base + utc_time_of_day_s, receive_s)

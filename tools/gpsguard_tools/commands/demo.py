@@ -1,0 +1,76 @@
+"""gpsguard demo: the daemon on a virtual bus and a pty GPS, replaying a built-in drive with
+the four attacks scripted in, faster than real time. Prints events as they happen and a table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import tempfile
+from dataclasses import asdict
+from pathlib import Path
+
+from gpsguard_tools.demo import DEMO_MINUTES, DEMO_SEED, Outcome, run_demo
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--speed", type=float, default=10.0,
+                        help="times faster than real time (default 10)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="folder for the fault log, config and plot (default: a new temp folder)")
+    parser.add_argument("--summary-json", type=Path, default=None, help="write the table as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    out = args.out or Path(tempfile.mkdtemp(prefix="gpsguard-demo-"))
+    handler = logging.StreamHandler(sys.stdout)
+    handler.setFormatter(logging.Formatter("          %(levelname)s %(message)s"))
+    logger = logging.getLogger("gpsguard")
+    logger.handlers[:] = [handler]
+    logger.setLevel(logging.WARNING)
+    print(f"gpsguard demo: built-in drive (synth seed {DEMO_SEED}, {DEMO_MINUTES:.0f} min, "
+          f"hdd-like), {args.speed:g}x real time; writing to {out}", flush=True)
+    outcomes, false_alarms, facts = run_demo(out, args.speed)
+    print()
+    print(_table(outcomes))
+    print(f"\nfalse alarms: {false_alarms}; {facts['frames']} CAN frames and {facts['epochs']} "
+          f"GPS epochs replayed; {facts['status_frames']} STATUS and {facts['alert_frames']} "
+          f"ALERT frames seen on the bus")
+    plot = _plot_first_event(Path(facts["fault_dir"]), out)
+    if plot:
+        print(f"plot of the first event: {plot}")
+    print(f"fault log: {facts['fault_dir']}")
+    if args.summary_json:
+        args.summary_json.write_text(json.dumps(
+            {"attacks": [_json(o) for o in outcomes], "false_alarms": false_alarms}, indent=2) + "\n")
+    return 0
+
+
+def _json(o: Outcome) -> dict[str, object]:
+    d = asdict(o)
+    return {k: d[k] for k in ("type", "onset_s", "detected_s", "delay_s", "type_correct",
+                              "detected_as")}
+
+
+def _table(outcomes: list[Outcome]) -> str:
+    rows = ["attack        injected at  detected at   delay   type right?",
+            "------------  -----------  -----------  ------  -----------"]
+    for o in outcomes:
+        detected = "missed" if o.detected_s is None else f"{o.detected_s:9.1f} s"
+        delay = "" if o.delay_s is None else f"{o.delay_s:4.1f} s"
+        right = "yes" if o.type_correct else f"no ({o.detected_as})"
+        rows.append(f"{o.type:<12}  {o.onset_s:9.1f} s  {detected:>11}  {delay:>6}  {right}")
+    return "\n".join(rows)
+
+
+def _plot_first_event(fault_dir: Path, out: Path) -> Path | None:
+    from gpsguard.commands import faults
+
+    events = faults.list_events(fault_dir) if hasattr(faults, "list_events") else []
+    if not events:
+        return None
+    target = out / f"{events[0]}.png"
+    faults.run(argparse.Namespace(action="plot", event_id=events[0], dir=fault_dir, out=target,
+                                  dbc=None))
+    return target if target.exists() else None

@@ -1,0 +1,219 @@
+"""``gpsguard demo``: the daemon in-process on a virtual CAN bus and a pty GPS, fed by a
+replay of a built-in synthetic drive with a scripted sequence of the four attacks.
+
+Everything runs on one ScaledClock (faster than real time): the replayer stamps its frames
+with it and the daemon reads it, so the daemon sees exactly what it would see live.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import tty
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from gpsguard.config import load_config
+from gpsguard.core.detector import AttackType
+from gpsguard.frames import FrameCodec
+from gpsguard.runtime.assemble import build_daemon, input_decoder
+from gpsguard.runtime.clock import ScaledClock
+from gpsguard_tools import attacks
+from gpsguard_tools.drive import Drive
+from gpsguard_tools.evaluate import attack_track
+from gpsguard_tools.prepare import prepare_drive
+from gpsguard_tools.replay import Replayer, drive_events, gps_track
+from gpsguard_tools.synth import synthesize_drive
+
+DEMO_SEED = 424_242
+DEMO_MINUTES = 10.0
+SCRIPT = ("turn-by-turn", "overshoot", "stop", "small-bias")
+EXPECTED = {"turn-by-turn": AttackType.TURN_BY_TURN, "overshoot": AttackType.OVERSHOOT,
+            "stop": AttackType.STOP, "small-bias": AttackType.SMALL_BIAS}
+CLEAN_LEAD_S = 90.0
+GAP_S = 20.0
+MATCH_AFTER_END_S = 2.0
+
+log = logging.getLogger("gpsguard.demo")
+
+
+@dataclass(frozen=True)
+class Outcome:
+    type: str
+    onset_s: float
+    detected_s: float | None
+    delay_s: float | None
+    type_correct: bool
+    detected_as: str | None
+
+
+def script_attacks(drive: Drive, seed: int = 0) -> list[attacks.AttackSpec]:
+    """The four attacks in order, each at the first eligible onset after the previous one."""
+    track = attack_track(prepare_drive(drive))
+    specs = []
+    not_before = track.epoch_t_s[0] + CLEAN_LEAD_S
+    rng = np.random.default_rng(seed)
+    for kind in SCRIPT:
+        for window_s in (60.0, 120.0, 600.0):
+            keep = (track.epoch_t_s >= not_before) & (track.epoch_t_s <= not_before + window_s)
+            part = attacks.Track(track.epoch_t_s[keep], track.speed_mps[keep],
+                                 track.course_rad[keep], track.epoch_s)
+            spec = attacks.draw_attack(kind, _no_margins(part), rng) if part.epoch_t_s.size else None
+            if spec is not None and spec.end_s < track.epoch_t_s[-1] - 10.0:
+                break
+        if spec is None:
+            raise RuntimeError(f"the demo drive has no room for a {kind} attack")
+        specs.append(spec)
+        not_before = spec.end_s + GAP_S
+    return specs
+
+
+def _no_margins(track: attacks.Track) -> attacks.Track:
+    # the demo places attacks itself; pad the window so draw_attack's lead-in/out fit
+    pad_in = np.arange(-attacks.LEAD_IN_S, 0.0, track.epoch_s) + track.epoch_t_s[0]
+    pad_out = np.arange(track.epoch_s, attacks.LEAD_OUT_S + 40.0, track.epoch_s) + track.epoch_t_s[-1]
+    nan_in, nan_out = np.full(pad_in.size, np.nan), np.full(pad_out.size, np.nan)
+    return attacks.Track(np.concatenate([pad_in, track.epoch_t_s, pad_out]),
+                         np.concatenate([nan_in, track.speed_mps, nan_out]),
+                         np.concatenate([np.full(pad_in.size, track.course_rad[0]), track.course_rad,
+                                         np.full(pad_out.size, track.course_rad[-1])]),
+                         track.epoch_s)
+
+
+def demo_config_text(out: Path, channel: str, pty_path: str) -> str:
+    return f"""# written by gpsguard demo
+[can]
+interface = "virtual"
+channel = "{channel}"
+
+[gps]
+port = "{pty_path}"
+
+[log]
+dir = "{out / 'faults'}"
+freeze_frame_s = 10
+
+[state]
+dir = "{out / 'state'}"
+"""
+
+
+class AlertCapture(can.Listener):
+    """An independent listener on the bus: records our ALERT and STATUS frames."""
+
+    def __init__(self, codec: FrameCodec, clock: ScaledClock) -> None:
+        self.codec = codec
+        self.clock = clock
+        self.alerts: list[tuple[float, dict[str, Any]]] = []
+        self.status: list[tuple[float, dict[str, Any]]] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        # stamped on the demo's clock: the virtual bus stamps frames with the wall clock
+        if msg.arbitration_id == self.codec.alert_id:
+            self.alerts.append((self.clock.monotonic(), self.codec.decode(msg)))
+        elif msg.arbitration_id == self.codec.status_id:
+            self.status.append((self.clock.monotonic(), self.codec.decode(msg)))
+
+    def onsets(self) -> list[tuple[float, int]]:
+        """(time, attack type) of every rising edge of ACTIVE."""
+        out, active = [], False
+        for t, sig in self.alerts:
+            if sig["ACTIVE"] and not active:
+                out.append((t, int(sig["ATTACK_TYPE"])))
+            active = bool(sig["ACTIVE"])
+        return out
+
+
+def score(specs: list[attacks.AttackSpec], onsets: list[tuple[float, int]],
+          start_s: float) -> tuple[list[Outcome], int]:
+    """Match alert onsets to the injected attacks; the rest are false alarms."""
+    used: set[int] = set()
+    outcomes = []
+    for spec in specs:
+        end = _attack_end(spec)
+        hit = next((i for i, (t, _) in enumerate(onsets)
+                    if i not in used and spec.onset_s <= t <= end + MATCH_AFTER_END_S), None)
+        if hit is None:
+            outcomes.append(Outcome(spec.kind, spec.onset_s - start_s, None, None, False, None))
+            continue
+        used.add(hit)
+        t, kind = onsets[hit]
+        outcomes.append(Outcome(spec.kind, spec.onset_s - start_s, t - start_s, t - spec.onset_s,
+                                AttackType(kind) is EXPECTED[spec.kind], AttackType(kind).label))
+    return outcomes, len(onsets) - len(used)
+
+
+def _attack_end(spec: attacks.AttackSpec) -> float:
+    return spec.end_s
+
+
+def run_demo(out: Path, speed: float) -> tuple[list[Outcome], int, dict[str, Any]]:
+    """Run the whole demo; returns the outcomes, the false-alarm count and run facts."""
+    out.mkdir(parents=True, exist_ok=True)
+    drive = synthesize_drive(DEMO_SEED, DEMO_MINUTES)
+    specs = script_attacks(drive)
+    oe = np.zeros(drive.gps_t_s.size)
+    on = np.zeros(drive.gps_t_s.size)
+    prepared = prepare_drive(drive)
+    still = attacks.still_at(attack_track(prepared), drive.gps_t_s)
+    for spec in specs:
+        de, dn = attacks.offsets(spec, drive.gps_t_s, prepared.gps_east_m, prepared.gps_north_m,
+                                 still)
+        oe, on = oe + de, on + dn
+    track = gps_track(drive, 10.0, (oe, on))
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    channel = f"gpsguard-demo-{os.getpid()}"
+    config_path = out / "demo.toml"
+    config_path.write_text(demo_config_text(out, channel, os.ttyname(slave)))
+    config = load_config(config_path)
+    start_s = float(min(drive.speed_t_s[0], drive.yaw_t_s[0], track.t_s[0]))
+    clock = ScaledClock(start_s, speed)
+    codec = FrameCodec(None, config.output.alert_id, config.output.status_id)
+    sender = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    listener_bus = can.Bus(interface="virtual", channel=channel)
+    capture = AlertCapture(codec, clock)
+    notifier = can.Notifier(listener_bus, [capture])
+    import serial
+
+    port = serial.Serial(os.ttyname(slave), timeout=0.05)
+    daemon_bus = can.Bus(can_filters=input_decoder(config).filters(), **config.can.bus_kwargs())
+    daemon = build_daemon(config, daemon_bus, port, clock)
+    worker = threading.Thread(target=daemon.run, name="gpsguard-daemon")
+    worker.start()
+    announced: set[int] = set()
+
+    def progress(_stats: Any, t_rel: float) -> None:
+        for i, spec in enumerate(specs):
+            if i not in announced and spec.onset_s - start_s <= t_rel:
+                announced.add(i)
+                print(f"[{t_rel:7.1f} s] injecting {spec.kind}", flush=True)
+
+    replayer = Replayer(sender, lambda data: os.write(master, data), clock, progress)
+    try:
+        stats = replayer.run(drive_events(drive, track, codec), start_s, start_s)
+        _wait(clock, 1.5)
+    finally:
+        daemon.stop()
+        worker.join(timeout=5.0)
+        notifier.stop()
+        for bus in (sender, listener_bus, daemon_bus):
+            bus.shutdown()
+        port.close()
+        os.close(master)
+        os.close(slave)
+    outcomes, false_alarms = score(specs, capture.onsets(), start_s)
+    facts = {"frames": stats.frames, "epochs": stats.epochs, "status_frames": len(capture.status),
+             "alert_frames": len(capture.alerts), "fault_dir": str(config.log.dir),
+             "duration_s": float(track.t_s[-1] - start_s), "speed": speed}
+    return outcomes, false_alarms, facts
+
+
+def _wait(clock: ScaledClock, seconds: float) -> None:
+    done = threading.Event()
+    done.wait(seconds / clock.rate)

@@ -1,0 +1,152 @@
+"""Replaying an HDD drive live: CAN speed/yaw-rate frames onto a bus, NMEA to a serial port.
+
+Frames go out at their recorded times, NMEA (GGA + RMC) at the chosen GPS rate, attacks
+(``attacks.py``) applied to the GPS positions as they are written. Pacing uses absolute
+deadlines on the given clock, like python-can's MessageSync: each event waits for
+``start + (t_event − t_first) / speed`` of real time, so waiting errors never accumulate.
+"""
+
+from __future__ import annotations
+
+import heapq
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+
+import can
+import numpy as np
+from numpy.typing import NDArray
+
+from gpsguard.core.geo import LocalFrame
+from gpsguard.frames import FrameCodec
+from gpsguard.nmea import format_gga, format_rmc
+from gpsguard.runtime.clock import Clock
+from gpsguard_tools.drive import Drive
+
+
+@dataclass
+class GpsTrack:
+    """The GPS as it will be written: times (unix s), positions, speed over ground."""
+
+    t_s: NDArray[np.float64]
+    lat_deg: NDArray[np.float64]
+    lon_deg: NDArray[np.float64]
+    speed_mps: NDArray[np.float64]
+    course_deg: NDArray[np.float64]
+
+
+def gps_track(drive: Drive, rate_hz: float, offsets_en: tuple[NDArray[np.float64],
+              NDArray[np.float64]] | None = None) -> GpsTrack:
+    """The drive's fixes at ``rate_hz`` (on the fixes' own 10 ms grid), offsets added."""
+    frame = LocalFrame(float(drive.lat_deg[0]), float(drive.lon_deg[0]))
+    east, north = frame.to_east_north(drive.lat_deg, drive.lon_deg)
+    period = 1.0 / rate_hz
+    phase = (drive.gps_t_s - drive.gps_t_s[0]) / period
+    keep = np.abs(phase - np.round(phase)) < 1e-3
+    t = drive.gps_t_s[keep]
+    true_speed, true_course = _motion(t, east[keep], north[keep], period)
+    if offsets_en is not None:
+        east, north = east + offsets_en[0], north + offsets_en[1]
+    e, n = east[keep], north[keep]
+    speed, course = _motion(t, e, n, period)
+    # a jump (the receiver re-locking onto the real signals) reports the true Doppler speed
+    jump = speed > true_speed + JUMP_MPS
+    speed = np.where(jump, true_speed, speed)
+    course = np.where(jump, true_course, course)
+    lat, lon = frame.to_lat_lon(e, n)
+    return GpsTrack(t, lat, lon, speed, course)
+
+
+JUMP_MPS = 30.0
+
+
+def _motion(t: NDArray[np.float64], e: NDArray[np.float64], n: NDArray[np.float64],
+            period: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    de, dn = np.diff(e, prepend=e[0]), np.diff(n, prepend=n[0])
+    dt = np.diff(t, prepend=t[0] - period)
+    return np.hypot(de, dn) / dt, np.degrees(np.arctan2(de, dn)) % 360.0
+
+
+def nmea_epoch(t_unix_s: float, lat: float, lon: float, speed_mps: float, course_deg: float,
+               talker: str = "GP") -> bytes:
+    utc = datetime.fromtimestamp(t_unix_s, tz=UTC)
+    return (format_gga(utc, lat, lon, talker=talker)
+            + format_rmc(utc, lat, lon, speed_mps, course_deg, talker=talker)).encode("ascii")
+
+
+@dataclass(order=True)
+class Event:
+    t_s: float
+    order: int
+    kind: str = field(compare=False)
+    payload: object = field(compare=False)
+
+
+def drive_events(drive: Drive, track: GpsTrack, codec: FrameCodec) -> Iterator[Event]:
+    """Every frame and NMEA epoch of the drive, in time order (lazily)."""
+    def speeds() -> Iterator[Event]:
+        for t, v in zip(drive.speed_t_s, drive.speed_kmh, strict=True):
+            yield Event(float(t), 0, "can", codec.speed_frame(float(v)))
+
+    def yaws() -> Iterator[Event]:
+        for t, w in zip(drive.yaw_t_s, drive.yaw_rate_dps_cw, strict=True):
+            yield Event(float(t), 1, "can", codec.yaw_rate_frame(-float(w)))
+
+    def fixes() -> Iterator[Event]:
+        for i in range(track.t_s.size):
+            t = float(track.t_s[i])
+            yield Event(t, 2, "nmea", nmea_epoch(t, float(track.lat_deg[i]), float(track.lon_deg[i]),
+                                                 float(track.speed_mps[i]),
+                                                 float(track.course_deg[i])))
+
+    return heapq.merge(speeds(), yaws(), fixes())
+
+
+@dataclass
+class ReplayStats:
+    frames: int = 0
+    epochs: int = 0
+    late_s: float = 0.0
+    """Largest lateness of an event behind its deadline (real seconds)."""
+
+
+class Replayer:
+    """Sends events on ``bus`` / ``write_gps`` at their times on ``clock`` (scaled by its rate)."""
+
+    def __init__(self, bus: can.BusABC, write_gps: Callable[[bytes], object], clock: Clock,
+                 progress: Callable[[ReplayStats, float], None] | None = None) -> None:
+        self.bus = bus
+        self.write_gps = write_gps
+        self.clock = clock
+        self.progress = progress
+        self.stats = ReplayStats()
+        self._stopped = False
+
+    def stop(self) -> None:
+        self._stopped = True
+
+    def run(self, events: Iterator[Event], start_clock_s: float, first_event_s: float) -> ReplayStats:
+        """Replay; event time t is due when the clock reads ``start_clock_s + (t − first)``."""
+        for event in events:
+            if self._stopped:
+                break
+            due = start_clock_s + (event.t_s - first_event_s)
+            wait = (due - self.clock.monotonic()) / self.clock.rate
+            if wait > 0:
+                time.sleep(wait)
+            else:
+                self.stats.late_s = max(self.stats.late_s, -wait)
+            if event.kind == "can":
+                msg = event.payload
+                assert isinstance(msg, can.Message)
+                msg.timestamp = self.clock.monotonic()
+                self.bus.send(msg)
+                self.stats.frames += 1
+            else:
+                assert isinstance(event.payload, bytes)
+                self.write_gps(event.payload)
+                self.stats.epochs += 1
+                if self.progress is not None:
+                    self.progress(self.stats, event.t_s - first_event_s)
+        return self.stats
