@@ -22,6 +22,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("gpsguard_tools.commands.calibrate", "thresholds and adaptive state from clean drives"),
     "evaluate": ("gpsguard_tools.commands.evaluate", "the paper's Table 2 protocol with baselines"),
     "defaults": ("gpsguard_tools.commands.defaults", "regenerate the bundled model and calibration"),
+    "fixture": ("gpsguard_tools.commands.fixture", "derive the real-capture test fixture from comma2k19"),
 }
 
 EX_USAGE = 64

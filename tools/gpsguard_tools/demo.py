@@ -11,6 +11,7 @@ import logging
 import os
 import threading
 import tty
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,7 @@ from gpsguard_tools import attacks
 from gpsguard_tools.drive import Drive
 from gpsguard_tools.evaluate import attack_track
 from gpsguard_tools.prepare import prepare_drive
-from gpsguard_tools.replay import Replayer, drive_events, gps_track
+from gpsguard_tools.replay import GpsTrack, Replayer, drive_events, gps_track
 from gpsguard_tools.synth import synthesize_drive
 
 DEMO_SEED = 424_242
@@ -139,36 +140,59 @@ def score(specs: list[attacks.AttackSpec], onsets: list[tuple[float, int]],
         hit = next((i for i, (t, _) in enumerate(onsets)
                     if i not in used and spec.onset_s <= t <= end + MATCH_AFTER_END_S), None)
         if hit is None:
-            outcomes.append(Outcome(spec.kind, spec.onset_s - start_s, None, None, False, None))
+            outcomes.append(Outcome(spec.kind, round(spec.onset_s - start_s, 3), None, None, False,
+                                    None))
             continue
         used.add(hit)
         t, kind = onsets[hit]
-        outcomes.append(Outcome(spec.kind, spec.onset_s - start_s, t - start_s, t - spec.onset_s,
-                                AttackType(kind) is EXPECTED[spec.kind], AttackType(kind).label))
-    return outcomes, len(onsets) - len(used)
+        outcomes.append(Outcome(spec.kind, round(spec.onset_s - start_s, 3), round(t - start_s, 3),
+                                round(t - spec.onset_s, 3), AttackType(kind) is EXPECTED[spec.kind],
+                                AttackType(kind).label))
+    # a second onset inside an attack's window (the alarm cleared while the car stood, then
+    # the snap-back flagged again) belongs to that attack; anything else is a false alarm
+    inside = {i for i, (t, _) in enumerate(onsets)
+              if any(s.onset_s <= t <= _attack_end(s) + MATCH_AFTER_END_S for s in specs)}
+    return outcomes, len(onsets) - len(used | inside)
 
 
 def _attack_end(spec: attacks.AttackSpec) -> float:
     return spec.end_s
 
 
-def run_demo(out: Path, speed: float) -> tuple[list[Outcome], int, dict[str, Any]]:
-    """Run the whole demo; returns the outcomes, the false-alarm count and run facts."""
-    out.mkdir(parents=True, exist_ok=True)
-    drive = synthesize_drive(DEMO_SEED, DEMO_MINUTES)
-    specs = script_attacks(drive)
-    oe = np.zeros(drive.gps_t_s.size)
-    on = np.zeros(drive.gps_t_s.size)
+@dataclass
+class ScenarioResult:
+    outcomes: list[Outcome]
+    false_alarms: int
+    capture: AlertCapture
+    start_s: float
+    facts: dict[str, Any]
+
+
+def spoofed_track(drive: Drive, specs: list[attacks.AttackSpec], rate_hz: float = 10.0) -> GpsTrack:
+    """The drive's GPS at ``rate_hz`` with every scripted attack applied."""
     prepared = prepare_drive(drive)
     still = attacks.still_at(attack_track(prepared), drive.gps_t_s)
+    oe = np.zeros(drive.gps_t_s.size)
+    on = np.zeros(drive.gps_t_s.size)
     for spec in specs:
         de, dn = attacks.offsets(spec, drive.gps_t_s, prepared.gps_east_m, prepared.gps_north_m,
                                  still)
         oe, on = oe + de, on + dn
-    track = gps_track(drive, 10.0, (oe, on))
+    return gps_track(drive, rate_hz, (oe, on))
+
+
+def run_scenario(out: Path, speed: float, drive: Drive, specs: list[attacks.AttackSpec],
+                 nmea_filter: Callable[[float, bytes], bytes | None] | None = None,
+                 announce: bool = True) -> ScenarioResult:
+    """Replay ``drive`` with ``specs`` into an in-process daemon; score its alerts.
+
+    ``nmea_filter(t_rel_s, data)`` may rewrite or drop (None) each NMEA epoch — a GPS outage.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    track = spoofed_track(drive, specs)
     master, slave = os.openpty()
     tty.setraw(slave)
-    channel = f"gpsguard-demo-{os.getpid()}"
+    channel = f"gpsguard-demo-{os.getpid()}-{threading.get_ident()}"
     config_path = out / "demo.toml"
     config_path.write_text(demo_config_text(out, channel, os.ttyname(slave)))
     config = load_config(config_path)
@@ -190,11 +214,17 @@ def run_demo(out: Path, speed: float) -> tuple[list[Outcome], int, dict[str, Any
 
     def progress(_stats: Any, t_rel: float) -> None:
         for i, spec in enumerate(specs):
-            if i not in announced and spec.onset_s - start_s <= t_rel:
+            if announce and i not in announced and spec.onset_s - start_s <= t_rel:
                 announced.add(i)
                 print(f"[{t_rel:7.1f} s] injecting {spec.kind}", flush=True)
 
-    replayer = Replayer(sender, lambda data: os.write(master, data), clock, progress)
+    def write_gps(data: bytes) -> None:
+        t_rel = clock.monotonic() - start_s
+        kept = data if nmea_filter is None else nmea_filter(t_rel, data)
+        if kept:
+            os.write(master, kept)
+
+    replayer = Replayer(sender, write_gps, clock, progress)
     try:
         stats = replayer.run(drive_events(drive, track, codec), start_s, start_s)
         _wait(clock, 1.5)
@@ -210,8 +240,15 @@ def run_demo(out: Path, speed: float) -> tuple[list[Outcome], int, dict[str, Any
     outcomes, false_alarms = score(specs, capture.onsets(), start_s)
     facts = {"frames": stats.frames, "epochs": stats.epochs, "status_frames": len(capture.status),
              "alert_frames": len(capture.alerts), "fault_dir": str(config.log.dir),
-             "duration_s": float(track.t_s[-1] - start_s), "speed": speed}
-    return outcomes, false_alarms, facts
+             "duration_s": float(track.t_s[-1] - start_s), "speed": speed,
+             "replay_late_s": stats.late_s}
+    return ScenarioResult(outcomes, false_alarms, capture, start_s, facts)
+
+
+def run_demo(out: Path, speed: float) -> ScenarioResult:
+    """The demo: the built-in drive with the four scripted attacks."""
+    drive = synthesize_drive(DEMO_SEED, DEMO_MINUTES)
+    return run_scenario(out, speed, drive, script_attacks(drive))
 
 
 def _wait(clock: ScaledClock, seconds: float) -> None:

@@ -140,7 +140,8 @@ class Replayer:
             if event.kind == "can":
                 msg = event.payload
                 assert isinstance(msg, can.Message)
-                msg.timestamp = self.clock.monotonic()
+                # stamped with its due time: a late send must not squeeze the signal's timing
+                msg.timestamp = due
                 self.bus.send(msg)
                 self.stats.frames += 1
             else:

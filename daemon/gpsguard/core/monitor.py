@@ -121,6 +121,11 @@ class Monitor:
         self._reset_pending()
         return verdict
 
+    def restart_gps(self) -> None:
+        """Forget the last fix (a new local frame, a receiver restart); keep the heading."""
+        self._last_fix = None
+        self._reset_pending()
+
     def sensors_lost(self) -> None:
         """The CAN signals went stale: nothing since the last fix can be predicted."""
         self._last_fix = None

@@ -30,6 +30,15 @@ MAX_STEPS = 30
 
 
 @dataclass(frozen=True)
+class PlacedEpoch:
+    epoch: GpsEpoch
+    t_s: float
+    """The fix's time on the daemon clock."""
+    utc_s: float
+    """Its UTC time, unwrapped across midnights."""
+
+
+@dataclass(frozen=True)
 class EpochResult:
     """What one GPS epoch produced."""
 
@@ -53,7 +62,7 @@ class LivePipeline:
         self.gps_latency_s = gps_latency_s
         self.utc = UtcTracker()
         self.frame: LocalFrame | None = None
-        self._last_epoch_s: float | None = None
+        self._last_utc_s: float | None = None
         self.dropped_epochs = 0
 
     def on_speed(self, t_s: float, speed_mps: float) -> None:
@@ -62,23 +71,38 @@ class LivePipeline:
     def on_yaw_rate(self, t_s: float, yaw_rate_rps_left: float) -> None:
         self.yaw_rate.append(t_s, yaw_rate_rps_left)
 
-    def on_gps(self, epoch: GpsEpoch) -> EpochResult | None:
-        """Process one NMEA epoch; None when it is a duplicate or out of order."""
+    def place(self, epoch: GpsEpoch) -> PlacedEpoch:
+        """Put an epoch on the daemon clock (call once, when it arrives)."""
         t_fix = self.utc.map(epoch.utc_time_s, epoch.receive_s) - self.gps_latency_s
+        return PlacedEpoch(epoch, t_fix, self.utc.utc_s)
+
+    def can_ready(self, placed: PlacedEpoch) -> bool:
+        """Have both CAN signals reached the epoch's time? (They travel another path.)"""
+        newest = [b.newest_s for b in (self.speed, self.yaw_rate)]
+        return all(t is not None and t >= placed.t_s for t in newest)
+
+    def on_gps(self, epoch: GpsEpoch) -> EpochResult | None:
+        """Place and process one NMEA epoch at once (see ``place`` and ``process``)."""
+        return self.process(self.place(epoch))
+
+    def process(self, placed: PlacedEpoch) -> EpochResult | None:
+        """Process one placed epoch; None when it is a duplicate or out of order."""
+        epoch, t_fix, utc_s = placed.epoch, placed.t_s, placed.utc_s
         fix = self._fix(epoch, t_fix)
-        if self._last_epoch_s is None:
-            self._last_epoch_s = t_fix
+        if self._last_utc_s is None:
+            self._last_utc_s = utc_s
             return EpochResult(t_fix, None, fix is not None, False)
-        steps = int(round((t_fix - self._last_epoch_s) / STEP_S))
+        # the interval comes from the receiver's own clock (exact); the mapping onto the
+        # daemon clock only places the CAN window, so a late delivery never stretches it
+        steps = int(round((utc_s - self._last_utc_s) / STEP_S))
         if steps <= 0:
             self.dropped_epochs += 1
             return None
-        start = self._last_epoch_s
-        self._last_epoch_s = t_fix
+        self._last_utc_s = utc_s
         if steps > MAX_STEPS:
             self.monitor.sensors_lost()
-            steps, start = 1, t_fix - STEP_S
-        return self._run_steps(start, t_fix, steps, fix)
+            steps = 1
+        return self._run_steps(t_fix - steps * STEP_S, t_fix, steps, fix)
 
     def _run_steps(self, start: float, end: float, steps: int, fix: GpsFix | None) -> EpochResult:
         step = (end - start) / steps

@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -26,12 +27,14 @@ from gpsguard.runtime.can_input import CanDecoder
 from gpsguard.runtime.clock import Clock
 from gpsguard.runtime.events import Event, StateTracker
 from gpsguard.runtime.notify import SystemdNotifier
-from gpsguard.runtime.pipeline import EpochResult, LivePipeline
+from gpsguard.runtime.pipeline import EpochResult, LivePipeline, PlacedEpoch
 from gpsguard.runtime.timebase import OffsetTracker
 
 log = logging.getLogger("gpsguard")
 
 QUEUE_LIMIT = 10_000
+CAN_WAIT_S = 0.25
+"""How long a GPS epoch waits for CAN frames up to its time before it goes on without."""
 
 
 class SerialPort(Protocol):
@@ -99,6 +102,7 @@ class Daemon:
         self.can_time = OffsetTracker()
         self.last_verdict: Verdict | None = None
         self.sent: list[can.Message] = []
+        self._waiting: deque[PlacedEpoch] = deque()
         self._queue: queue.Queue[tuple[str, Any, float]] = queue.Queue(QUEUE_LIMIT)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -172,10 +176,26 @@ class Daemon:
                 self.pipeline.on_speed(t_s, sample.value)
             else:
                 self.pipeline.on_yaw_rate(t_s, sample.value)
+        if self._waiting:
+            self._process_ready(receipt_s)
 
     def _on_epoch(self, epoch: GpsEpoch) -> None:
         self.recorder.on_nmea(epoch.raw_lines, epoch.receive_s)
-        result = self.pipeline.on_gps(epoch)
+        self._waiting.append(self.pipeline.place(epoch))
+        self._process_ready(self.clock.monotonic())
+
+    def _process_ready(self, now: float) -> None:
+        """Epochs whose CAN data has arrived, or that waited long enough, in order."""
+        while self._waiting:
+            placed = self._waiting[0]
+            if not self.pipeline.can_ready(placed) and now - placed.t_s < CAN_WAIT_S:
+                return
+            self._waiting.popleft()
+            self._process(placed)
+
+    def _process(self, placed: PlacedEpoch) -> None:
+        epoch = placed.epoch
+        result = self.pipeline.process(placed)
         if result is None:
             return
         self.states.on_epoch(result.t_s, result.gps_valid, result.can_stale)
@@ -208,6 +228,7 @@ class Daemon:
         if now >= deadlines["flush"]:
             for epoch in self.nmea.flush(now):
                 self._on_epoch(epoch)
+            self._process_ready(now)
             self.recorder.poll(now)
             deadlines["flush"] = _next(deadlines["flush"], s.nmea_flush_s, now, self.counters)
         if now >= deadlines["alert"]:

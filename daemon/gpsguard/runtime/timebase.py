@@ -6,7 +6,9 @@ the smallest (receive time − source time) seen over a sliding window: the smal
 is the closest to the true one, so jitter in delivery does not move the mapping. A jump
 of the source clock (a wall-clock change, a leap second, a receiver restart) shows up as
 an offset far from the estimate and restarts it, so no interval is ever taken from a
-clock that jumped.
+clock that jumped. An offset far *below* the estimate can only be a jump and restarts at
+once; one far above is usually a late delivery (a busy machine), so it restarts only when
+it persists for ``persist`` observations in a row.
 """
 
 from __future__ import annotations
@@ -19,34 +21,54 @@ DAY_S = 86_400.0
 class OffsetTracker:
     """Sliding-minimum estimate of ``receive − source`` for one time source."""
 
-    def __init__(self, window: int = 200, jump_s: float = 1.0) -> None:
+    def __init__(self, window: int = 200, jump_s: float = 1.0, persist: int = 10) -> None:
         self.window = window
         self.jump_s = jump_s
+        self.persist = persist
         self._recent: deque[float] = deque(maxlen=window)
+        self._late: list[float] = []
         self.offset_s: float | None = None
         self.resets = 0
 
     def update(self, source_s: float, receive_s: float) -> float:
         """Fold in one observation; returns the source time mapped onto the receive clock."""
         observed = receive_s - source_s
-        if self.offset_s is not None and abs(observed - self.offset_s) > self.jump_s:
+        if self.offset_s is not None and observed < self.offset_s - self.jump_s:
+            self._restart()
+        elif self.offset_s is not None and observed > self.offset_s + self.jump_s:
+            self._late.append(observed)
+            if len(self._late) < self.persist:
+                return source_s + self.offset_s
             self._recent.clear()
+            self._recent.extend(self._late)
+            self._late.clear()
             self.resets += 1
+            self.offset_s = min(self._recent)
+            return source_s + self.offset_s
+        self._late.clear()
         self._recent.append(observed)
         self.offset_s = min(self._recent)
         return source_s + self.offset_s
+
+    def _restart(self) -> None:
+        self._recent.clear()
+        self._late.clear()
+        self.resets += 1
 
 
 class UtcTracker(OffsetTracker):
     """GPS UTC time of day → daemon clock, unwrapping midnight."""
 
-    def __init__(self, window: int = 50, jump_s: float = 1.0) -> None:
-        super().__init__(window, jump_s)
+    def __init__(self, window: int = 50, jump_s: float = 1.0, persist: int = 50) -> None:
+        super().__init__(window, jump_s, persist)
         self._day_base = 0.0
         self._last_utc: float | None = None
+        self.utc_s = 0.0
+        """The last epoch's UTC time, unwrapped across midnights (seconds)."""
 
     def map(self, utc_time_of_day_s: float, receive_s: float) -> float:
         if self._last_utc is not None and utc_time_of_day_s < self._last_utc - DAY_S / 2:
             self._day_base += DAY_S  # midnight
         self._last_utc = utc_time_of_day_s
-        return self.update(self._day_base + utc_time_of_day_s, receive_s)
+        self.utc_s = self._day_base + utc_time_of_day_s
+        return self.update(self.utc_s, receive_s)

@@ -31,7 +31,8 @@ def run(args: argparse.Namespace) -> int:
     logger.setLevel(logging.WARNING)
     print(f"gpsguard demo: built-in drive (synth seed {DEMO_SEED}, {DEMO_MINUTES:.0f} min, "
           f"hdd-like), {args.speed:g}x real time; writing to {out}", flush=True)
-    outcomes, false_alarms, facts = run_demo(out, args.speed)
+    result = run_demo(out, args.speed)
+    outcomes, false_alarms, facts = result.outcomes, result.false_alarms, result.facts
     print()
     print(_table(outcomes))
     print(f"\nfalse alarms: {false_alarms}; {facts['frames']} CAN frames and {facts['epochs']} "
@@ -65,12 +66,11 @@ def _table(outcomes: list[Outcome]) -> str:
 
 
 def _plot_first_event(fault_dir: Path, out: Path) -> Path | None:
-    from gpsguard.commands import faults
+    from gpsguard.commands.faults import plot_event
+    from gpsguard.faultlog import group_events, read_log
 
-    events = faults.list_events(fault_dir) if hasattr(faults, "list_events") else []
+    events = group_events(read_log(fault_dir).records)
     if not events:
         return None
-    target = out / f"{events[0]}.png"
-    faults.run(argparse.Namespace(action="plot", event_id=events[0], dir=fault_dir, out=target,
-                                  dbc=None))
-    return target if target.exists() else None
+    event_id, event = next(iter(events.items()))
+    return plot_event(event, fault_dir, out / f"{event_id}.png")
