@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= runs
 
-.PHONY: install test lint evaluate table2 table2-consumer defaults clean
+.PHONY: install demo test lint evaluate table2 table2-consumer defaults clean
 
 install: $(STAMP)
 
@@ -18,6 +18,11 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet torch==2.13.0
 	$(BIN)/pip install --quiet -e '.[train,tools,dev]'
 	touch $(STAMP)
+
+# The main job: the daemon in-process on a virtual CAN bus and a pty GPS, replaying the
+# built-in drive with the four attacks scripted in (10x real time, about a minute).
+demo: install
+	$(BIN)/gpsguard demo --out $(OUT)/demo --summary-json $(OUT)/demo/summary.json
 
 test: install lint
 	$(BIN)/python -m pytest -q

@@ -188,6 +188,7 @@ def run_scenario(out: Path, speed: float, drive: Drive, specs: list[attacks.Atta
 
     ``nmea_filter(t_rel_s, data)`` may rewrite or drop (None) each NMEA epoch — a GPS outage.
     """
+    out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     track = spoofed_track(drive, specs)
     master, slave = os.openpty()
@@ -225,10 +226,13 @@ def run_scenario(out: Path, speed: float, drive: Drive, specs: list[attacks.Atta
             os.write(master, kept)
 
     replayer = Replayer(sender, write_gps, clock, progress)
+    stamp = _ClockStamp(clock, start_s)
+    logging.getLogger("gpsguard").addFilter(stamp)
     try:
         stats = replayer.run(drive_events(drive, track, codec), start_s, start_s)
         _wait(clock, 1.5)
     finally:
+        logging.getLogger("gpsguard").removeFilter(stamp)
         daemon.stop()
         worker.join(timeout=5.0)
         notifier.stop()
@@ -249,6 +253,19 @@ def run_demo(out: Path, speed: float) -> ScenarioResult:
     """The demo: the built-in drive with the four scripted attacks."""
     drive = synthesize_drive(DEMO_SEED, DEMO_MINUTES)
     return run_scenario(out, speed, drive, script_attacks(drive))
+
+
+class _ClockStamp(logging.Filter):
+    """Prefixes the daemon's log lines with the drive time they happened at."""
+
+    def __init__(self, clock: ScaledClock, start_s: float) -> None:
+        super().__init__()
+        self.clock = clock
+        self.start_s = start_s
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        record.msg = f"[{self.clock.monotonic() - self.start_s:7.1f} s] {record.msg}"
+        return True
 
 
 def _wait(clock: ScaledClock, seconds: float) -> None:

@@ -28,6 +28,7 @@ class StateTracker:
         self.state = DaemonState.STARTING
         self.event: Event | None = None
         self.last_fix_s: float | None = None
+        self.started_s: float | None = None
         self.can_stale = False
 
     def on_epoch(self, t_s: float, gps_valid: bool, can_stale: bool) -> None:
@@ -54,15 +55,20 @@ class StateTracker:
     def tick(self, now_s: float) -> None:
         self._refresh(now_s)
 
+    def gps_fix(self, now_s: float) -> bool:
+        """Is there a valid fix no older than the GPS staleness timeout?"""
+        return self.last_fix_s is not None and now_s - self.last_fix_s <= self.gps_stale_s
+
     def _refresh(self, now_s: float) -> None:
+        if self.started_s is None:
+            self.started_s = now_s
         if self.event is not None:
             self.state = DaemonState.SPOOFING
         elif self.can_stale:
             self.state = DaemonState.CAN_STALE
-        elif self.last_fix_s is None:
-            self.state = (DaemonState.STARTING if self.state is DaemonState.STARTING
-                          else DaemonState.GPS_UNAVAILABLE)
-        elif now_s - self.last_fix_s > self.gps_stale_s:
-            self.state = DaemonState.GPS_UNAVAILABLE
-        else:
+        elif self.gps_fix(now_s):
             self.state = DaemonState.OK
+        elif self.last_fix_s is None and now_s - self.started_s <= self.gps_stale_s:
+            self.state = DaemonState.STARTING
+        else:
+            self.state = DaemonState.GPS_UNAVAILABLE

@@ -11,6 +11,7 @@ watchdog) runs from absolute deadlines on the daemon clock.
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
 from collections import deque
@@ -248,13 +249,15 @@ class Daemon:
 
     def _alert(self, verdict: Verdict, active: bool) -> can.Message:
         attack = self.states.event.attack if self.states.event is not None else verdict.attack
-        return self.codec.alert(attack, verdict.displacement_error_m, verdict.speed_error_mps,
-                                verdict.epsilon_m, verdict.score, active)
+        # the frame saturates large values itself; a NaN (no estimate) goes out as 0
+        disp, speed, eps, score = (v if math.isfinite(v) else 0.0 for v in (
+            verdict.displacement_error_m, verdict.speed_error_mps, verdict.epsilon_m, verdict.score))
+        return self.codec.alert(attack, disp, speed, eps, score, active)
 
     def _status(self) -> can.Message:
         return self.codec.status(self.states.state, self.nmea.stats.bad_sentences,
                                  self.decoder.bad_total, self.counters.dropped,
-                                 self.states.last_fix_s is not None,
+                                 self.states.gps_fix(self.clock.monotonic()),
                                  self.states.event is not None)
 
     def _send(self, msg: can.Message) -> None:

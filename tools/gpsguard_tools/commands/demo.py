@@ -25,7 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     out = args.out or Path(tempfile.mkdtemp(prefix="gpsguard-demo-"))
     handler = logging.StreamHandler(sys.stdout)
-    handler.setFormatter(logging.Formatter("          %(levelname)s %(message)s"))
+    handler.setFormatter(logging.Formatter("%(message)s"))
     logger = logging.getLogger("gpsguard")
     logger.handlers[:] = [handler]
     logger.setLevel(logging.WARNING)
