@@ -22,6 +22,16 @@ def real_features(n_epochs: int = 300) -> np.ndarray:
 
 
 def test_numpy_inference_matches_torch_to_1e5() -> None:
+    pytest.importorskip("torch")
+    from gpsguard_tools.train import torch_forward
+
+    model = load_model(bundled_path("model.npz"))
+    x = real_features()
+    # the same weights through torch's own layers (float64, as the runtime computes)
+    np.testing.assert_allclose(model.predict_body(x), torch_forward(model, x), atol=1e-5, rtol=0)
+
+
+def test_numpy_inference_matches_the_float32_training_network_to_a_tenth_of_a_mm() -> None:
     torch = pytest.importorskip("torch")
     model = load_model(bundled_path("model.npz"))
     x = real_features()
@@ -38,7 +48,8 @@ def test_numpy_inference_matches_torch_to_1e5() -> None:
             lin.bias.copy_(torch.tensor(b))
         z = torch.tensor((x - model.input_mean) / model.input_std, dtype=torch.float32)
         expected = net(z).double().numpy() * model.output_std + model.output_mean
-    np.testing.assert_allclose(model.predict_body(x), expected, atol=1e-5, rtol=0)
+    # float32 rounding inside the training network is of order 1e-5 m; 1e-4 m is 0.1 mm
+    np.testing.assert_allclose(model.predict_body(x), expected, atol=1e-4, rtol=0)
 
 
 def test_bundled_model_beats_nothing_and_tracks_dead_reckoning() -> None:

@@ -28,7 +28,7 @@ from gpsguard_tools import attacks
 from gpsguard_tools.drive import Drive
 from gpsguard_tools.evaluate import attack_track
 from gpsguard_tools.prepare import prepare_drive
-from gpsguard_tools.replay import GpsTrack, Replayer, drive_events, gps_track
+from gpsguard_tools.replay import Event, GpsTrack, Replayer, drive_events, gps_track
 from gpsguard_tools.synth import synthesize_drive
 
 DEMO_SEED = 424_242
@@ -188,16 +188,31 @@ def run_scenario(out: Path, speed: float, drive: Drive, specs: list[attacks.Atta
 
     ``nmea_filter(t_rel_s, data)`` may rewrite or drop (None) each NMEA epoch — a GPS outage.
     """
+    track = spoofed_track(drive, specs)
+    codec = FrameCodec()
+    events = list(drive_events(drive, track, codec))
+    return run_events(out, speed, lambda channel, port, d: demo_config_text(d, channel, port),
+                      events, specs, nmea_filter, announce)
+
+
+ConfigText = Callable[[str, str, Path], str]
+"""(virtual channel, pty path, output folder) → the daemon's config file text."""
+
+
+def run_events(out: Path, speed: float, config_text: ConfigText, events: list[Event],
+               specs: list[attacks.AttackSpec],
+               nmea_filter: Callable[[float, bytes], bytes | None] | None = None,
+               announce: bool = True) -> ScenarioResult:
+    """Replay ``events`` (CAN frames and NMEA epochs) into an in-process daemon."""
     out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
-    track = spoofed_track(drive, specs)
     master, slave = os.openpty()
     tty.setraw(slave)
     channel = f"gpsguard-demo-{os.getpid()}-{threading.get_ident()}"
     config_path = out / "demo.toml"
-    config_path.write_text(demo_config_text(out, channel, os.ttyname(slave)))
+    config_path.write_text(config_text(channel, os.ttyname(slave), out))
     config = load_config(config_path)
-    start_s = float(min(drive.speed_t_s[0], drive.yaw_t_s[0], track.t_s[0]))
+    start_s = events[0].t_s
     clock = ScaledClock(start_s, speed)
     codec = FrameCodec(None, config.output.alert_id, config.output.status_id)
     sender = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
@@ -229,7 +244,7 @@ def run_scenario(out: Path, speed: float, drive: Drive, specs: list[attacks.Atta
     stamp = _ClockStamp(clock, start_s)
     logging.getLogger("gpsguard").addFilter(stamp)
     try:
-        stats = replayer.run(drive_events(drive, track, codec), start_s, start_s)
+        stats = replayer.run(iter(events), start_s, start_s)
         _wait(clock, 1.5)
     finally:
         logging.getLogger("gpsguard").removeFilter(stamp)
@@ -244,7 +259,7 @@ def run_scenario(out: Path, speed: float, drive: Drive, specs: list[attacks.Atta
     outcomes, false_alarms = score(specs, capture.onsets(), start_s)
     facts = {"frames": stats.frames, "epochs": stats.epochs, "status_frames": len(capture.status),
              "alert_frames": len(capture.alerts), "fault_dir": str(config.log.dir),
-             "duration_s": float(track.t_s[-1] - start_s), "speed": speed,
+             "duration_s": float(events[-1].t_s - start_s), "speed": speed,
              "replay_late_s": stats.late_s}
     return ScenarioResult(outcomes, false_alarms, capture, start_s, facts)
 

@@ -109,6 +109,9 @@ class ReplayStats:
     epochs: int = 0
     late_s: float = 0.0
     """Largest lateness of an event behind its deadline (real seconds)."""
+    lateness: list[tuple[float, float]] = field(default_factory=list)
+    """(event time from the start, lateness in real seconds) of one event per second of
+    drive time: enough to measure drift over an hour in bounded memory."""
 
 
 class Replayer:
@@ -135,8 +138,8 @@ class Replayer:
             wait = (due - self.clock.monotonic()) / self.clock.rate
             if wait > 0:
                 time.sleep(wait)
-            else:
-                self.stats.late_s = max(self.stats.late_s, -wait)
+            late = (self.clock.monotonic() - due) / self.clock.rate
+            self.stats.late_s = max(self.stats.late_s, late)
             if event.kind == "can":
                 msg = event.payload
                 assert isinstance(msg, can.Message)
@@ -150,4 +153,10 @@ class Replayer:
                 self.stats.epochs += 1
                 if self.progress is not None:
                     self.progress(self.stats, event.t_s - first_event_s)
+            self._sample_lateness(event.t_s - first_event_s, due)
         return self.stats
+
+    def _sample_lateness(self, t_rel_s: float, due: float) -> None:
+        lateness = self.stats.lateness
+        if not lateness or t_rel_s - lateness[-1][0] >= 1.0:
+            lateness.append((t_rel_s, (self.clock.monotonic() - due) / self.clock.rate))

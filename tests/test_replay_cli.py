@@ -1,0 +1,67 @@
+"""gpsguard replay from the command line: sessions with attacks and labels, recorded logs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from gpsguard.cli import main
+from gpsguard_tools.replay_cli import ReplayArgumentError, parse_attack
+
+FIXTURE = Path(__file__).parent / "data" / "comma2k19-rav4"
+
+
+def test_attack_arguments_parse_and_fail_loudly() -> None:
+    assert parse_attack("turn-by-turn:onset=30,magnitude=45") == (
+        "turn-by-turn", {"onset": 30.0, "magnitude": 45.0})
+    assert parse_attack("stop") == ("stop", {})
+    with pytest.raises(ReplayArgumentError, match="unknown type 'turn'"):
+        parse_attack("turn")
+    with pytest.raises(ReplayArgumentError, match="unknown parameter 'at'"):
+        parse_attack("stop:at=3")
+    with pytest.raises(ReplayArgumentError, match="onset must be a number"):
+        parse_attack("stop:onset=soon")
+
+
+def test_a_session_replays_with_an_attack_and_writes_its_labels(tmp_path: Path) -> None:
+    sessions = tmp_path / "s"
+    assert main(["synth", "--out", str(sessions), "--sessions", "1", "--minutes", "2",
+                 "--seed", "3", "--quiet"]) == 0
+    session = next(sessions.iterdir())
+    labels = tmp_path / "labels.json"
+    done = subprocess.run(
+        [sys.executable, "-m", "gpsguard", "replay", str(session), "--can-interface", "virtual",
+         "--can-channel", "replay-test", "--gps-pty", "--speed", "40", "--attack",
+         "small-bias:onset=70", "--labels-out", str(labels), "--quiet"],
+        capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().startswith("/dev/pts/")  # the pty's path, for the daemon
+    doc = json.loads(labels.read_text())
+    (attack,) = doc["attacks"]
+    assert attack["kind"] == "small-bias" and attack["onset_rel_s"] == pytest.approx(70.0, abs=0.2)
+    attacked = [e for e in doc["epochs"] if e["attacked"]]
+    assert len(attacked) == 101
+    assert attacked[0]["t_rel_s"] == pytest.approx(70.1, abs=0.15)
+    assert doc["epochs"][-1]["offset"]  # the offset is held after the ramp
+
+
+def test_a_recorded_log_with_its_nmea_replays(tmp_path: Path) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "gpsguard", "replay", str(FIXTURE / "rav4.log"), "--nmea",
+         str(FIXTURE / "rav4.nmea"), "--can-interface", "virtual", "--can-channel", "log-test",
+         "--gps-pty", "--speed", "30"],
+        capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "7461 frames, 579 GPS epochs sent" in done.stderr
+
+
+def test_a_missing_session_is_a_clear_error(tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, "-m", "gpsguard", "replay", str(tmp_path / "nope"),
+                           "--gps-pty", "--can-interface", "virtual"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert "nope" in done.stderr

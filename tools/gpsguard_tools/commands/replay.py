@@ -1,0 +1,139 @@
+"""gpsguard replay: an HDD session (or a recorded CAN log + NMEA) onto a CAN bus and a GPS port."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import time
+import tty
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from types import FrameType
+
+import can
+
+from gpsguard.frames import FrameCodec
+from gpsguard.runtime.clock import ScaledClock
+from gpsguard_tools import hdd
+from gpsguard_tools.replay import Event, Replayer, ReplayStats
+from gpsguard_tools.replay_cli import (
+    ReplayArgumentError,
+    attacked_track,
+    is_log,
+    labels_document,
+    log_events,
+    parse_attack,
+    plan_attacks,
+    session_events,
+    write_labels,
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("session", type=Path, help="HDD session folder, or a CAN log "
+                        "(.log/.asc/.blf, with --nmea)")
+    parser.add_argument("--can-interface", default="socketcan", help="python-can interface")
+    parser.add_argument("--can-channel", default="vcan0", help="CAN channel (default vcan0)")
+    gps = parser.add_mutually_exclusive_group(required=True)
+    gps.add_argument("--gps-port", help="serial device to write NMEA to")
+    gps.add_argument("--gps-pty", action="store_true", help="create a pty and print its path")
+    parser.add_argument("--nmea", type=Path, default=None, help="NMEA file to replay with a log")
+    parser.add_argument("--gps-rate", type=float, default=10.0, help="NMEA epochs per second")
+    parser.add_argument("--speed", type=float, default=1.0, help="times real time (default 1)")
+    parser.add_argument("--attack", action="append", default=[], metavar="TYPE[:k=v,...]",
+                        help="inject an attack (onset=S, duration=S, magnitude=X); repeatable")
+    parser.add_argument("--seed", type=int, default=0, help="seed for drawn attack parameters")
+    parser.add_argument("--labels-out", type=Path, default=None, help="ground-truth epochs (JSON)")
+    parser.add_argument("--loop", action="store_true", help="replay again and again")
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        source = _source(args)
+    except (ReplayArgumentError, hdd.HddFormatError, OSError) as exc:
+        print(f"gpsguard replay: {exc}", file=sys.stderr)
+        return 2
+    events_factory, total_s, first_s = source
+    bus = can.Bus(interface=args.can_interface, channel=args.can_channel, ignore_config=True)
+    fd, write = _gps_writer(args)
+    stopping = False
+
+    def stop(_signum: int, _frame: FrameType | None) -> None:
+        nonlocal stopping
+        stopping = True
+        replayer.stop()
+
+    replayer: Replayer
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        while True:
+            clock = ScaledClock(first_s, args.speed)
+            replayer = Replayer(bus, write, clock, None if args.quiet else _progress(total_s))
+            stats = replayer.run(events_factory(), first_s, first_s)
+            if not args.quiet:
+                print(f"\r{stats.frames} frames, {stats.epochs} GPS epochs sent; "
+                      f"largest lateness {stats.late_s * 1e3:.2f} ms", file=sys.stderr)
+            if stopping or not args.loop:
+                break
+    finally:
+        bus.shutdown()
+        os.close(fd)
+    return 0
+
+
+def _source(args: argparse.Namespace) -> tuple[Callable[[], Iterator[Event]], float, float]:
+    if is_log(args.session):
+        events, _ = log_events(args.session, args.nmea, [parse_attack(a) for a in args.attack],
+                               args.seed)
+        first, last = events[0].t_s, events[-1].t_s
+        return (lambda: iter(events)), last - first, first
+    drive, _ = hdd.read_drive(args.session)
+    specs = plan_attacks(drive, [parse_attack(a) for a in args.attack], args.seed)
+    track = attacked_track(drive, specs, args.gps_rate)
+    if args.labels_out:
+        write_labels(args.labels_out, labels_document(drive, specs, track, args.gps_rate))
+    codec = FrameCodec()
+    first = float(min(drive.speed_t_s[0], drive.yaw_t_s[0], track.t_s[0]))
+    last = float(max(drive.speed_t_s[-1], drive.yaw_t_s[-1], track.t_s[-1]))
+    return (lambda: session_events(drive, track, codec)), last - first, first
+
+
+def _gps_writer(args: argparse.Namespace) -> tuple[int, Callable[[bytes], object]]:
+    if args.gps_pty:
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        # nobody may be reading yet: a full pty drops epochs instead of stalling the replay
+        os.set_blocking(master, False)
+        print(os.ttyname(slave), flush=True)
+        return master, _nonblocking_writer(master)
+    fd = os.open(args.gps_port, os.O_WRONLY | os.O_NOCTTY)
+    return fd, lambda data: os.write(fd, data)
+
+
+def _nonblocking_writer(fd: int) -> Callable[[bytes], object]:
+    dropped = [0]
+
+    def write(data: bytes) -> None:
+        try:
+            os.write(fd, data)
+        except BlockingIOError:
+            dropped[0] += 1
+            if dropped[0] == 1:
+                print("gpsguard replay: nobody reads the GPS pty; dropping epochs", file=sys.stderr)
+    return write
+
+
+def _progress(total_s: float) -> Callable[[ReplayStats, float], None]:
+    last = [0.0]
+
+    def show(stats: ReplayStats, t_rel_s: float) -> None:
+        now = time.monotonic()
+        if now - last[0] >= 0.5:
+            last[0] = now
+            print(f"\r{t_rel_s:8.1f} / {total_s:.1f} s, {stats.frames} frames", end="",
+                  file=sys.stderr, flush=True)
+    return show
