@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= runs
 
-.PHONY: install demo test lint evaluate table2 table2-consumer defaults clean
+.PHONY: install demo test test-vcan lint evaluate table2 table2-consumer defaults clean
 
 install: $(STAMP)
 
@@ -26,6 +26,10 @@ demo: install
 
 test: install lint
 	$(BIN)/python -m pytest -q
+
+# The real-SocketCAN bench alone: vcan0 directly, or a VM where the kernel has no CAN.
+test-vcan: install
+	scripts/vcan-bench
 
 lint: install
 	$(BIN)/ruff check daemon tools tests

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("gpsguard.commands.run", "the service: CAN + serial GPS in, alerts and fault log out"),
     "replay": ("gpsguard_tools.commands.replay", "replay a session or a CAN log onto a bus and a GPS port"),
+    "score": ("gpsguard_tools.commands.score", "score a bench capture against replay labels"),
     "demo": ("gpsguard_tools.commands.demo", "the daemon on a virtual bus replaying a drive with attacks"),
     "gps-check": ("gpsguard.commands.gps_check", "check an NMEA file or serial port"),
     "faults": ("gpsguard.commands.faults", "list, show and plot fault-log events"),

@@ -109,6 +109,7 @@ class ReplayStats:
     epochs: int = 0
     late_s: float = 0.0
     """Largest lateness of an event behind its deadline (real seconds)."""
+    send_errors: int = 0
     lateness: list[tuple[float, float]] = field(default_factory=list)
     """(event time from the start, lateness in real seconds) of one event per second of
     drive time: enough to measure drift over an hour in bounded memory."""
@@ -145,8 +146,12 @@ class Replayer:
                 assert isinstance(msg, can.Message)
                 # stamped with its due time: a late send must not squeeze the signal's timing
                 msg.timestamp = due
-                self.bus.send(msg)
-                self.stats.frames += 1
+                try:
+                    self.bus.send(msg)
+                    self.stats.frames += 1
+                except can.CanError:
+                    # the link went down (a bench engineer testing exactly that): count, go on
+                    self.stats.send_errors += 1
             else:
                 assert isinstance(event.payload, bytes)
                 self.write_gps(event.payload)

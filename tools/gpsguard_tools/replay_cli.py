@@ -97,6 +97,7 @@ def labels_document(drive: Drive, specs: list[attacks.AttackSpec], track: GpsTra
     t0 = float(track.t_s[0])
     return {
         "session": drive.name, "t0_unix_s": t0,
+        "first_speed_frame_unix_s": float(drive.speed_t_s[0]),
         "attacks": [{**dataclasses.asdict(s), "onset_rel_s": s.onset_s - t0,
                      "end_rel_s": s.end_s - t0} for s in specs],
         "epochs": [{"t_rel_s": round(float(t - t0), 3),

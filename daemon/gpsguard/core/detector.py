@@ -13,6 +13,9 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 
+JUMP_SCORE = 3.0
+"""A disagreement this many times the static thresholds, appearing at once, is a step."""
+
 
 class AttackType(IntEnum):
     """Attack classes; the values are the ones sent in GPSGUARD_ALERT."""
@@ -146,15 +149,15 @@ class Detector:
         score = max(static_score, adaptive_score)
         by_motion = max(motion_score, adaptive_score) > 1.0
         if static_score > 1.0:
-            return Decision(self._classify(e), score, eps, dev, True, by_motion)
+            return Decision(self._classify(e, motion_score), score, eps, dev, True, by_motion)
         if adaptive_score > 1.0:
-            attack = AttackType.SMALL_BIAS if self.paper_types else self._classify(e)
+            attack = AttackType.SMALL_BIAS if self.paper_types else self._classify(e, motion_score)
             return Decision(attack, score, eps, dev, False, by_motion)
         if self.adaptive and learn:
             self.dbscan.learn(e.displacement_m)
         return Decision(AttackType.NONE, score, eps, dev, static=False)
 
-    def _classify(self, e: Errors) -> AttackType:
+    def _classify(self, e: Errors, motion_score: float) -> AttackType:
         moving = self.calibration.moving_speed_mps
         if e.standstill_offset_m > self.calibration.standstill_threshold_m:
             return AttackType.STOP
@@ -169,7 +172,10 @@ class Detector:
         gps_len = math.hypot(*e.gps_en)
         pred_len = math.hypot(*e.predicted_en)
         longer = gps_len - pred_len
-        if abs(longer) <= 0.25 * e.displacement_m and gps_len > 0 and pred_len > 0:
+        # a turn-by-turn ramps in, so it is first flagged barely over a threshold; a
+        # sideways step that is at once several times over one is a biased step
+        turn_like = abs(longer) <= 0.25 * e.displacement_m and gps_len > 0 and pred_len > 0
+        if turn_like and motion_score < JUMP_SCORE:
             return AttackType.TURN_BY_TURN
         if longer < -0.75 * e.displacement_m:
             return AttackType.OVERSHOOT

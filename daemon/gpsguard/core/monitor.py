@@ -102,7 +102,7 @@ class Monitor:
         self.reference.advance(motion.heading_change_rad, motion.duration_s, motion.stationary)
         self._pending_en[0] += pred[0]
         self._pending_en[1] += pred[1]
-        self._pending_distance_m += float(np.sum(np.hypot(body_disp_m[:, 0], body_disp_m[:, 1])))
+        self._pending_distance_m += float(np.hypot(body_disp_m[:, 0], body_disp_m[:, 1]).sum())
         self._pending_s += motion.duration_s
         self._pending_speed_sum += motion.speed_mps * motion.duration_s
         if not motion.stationary:

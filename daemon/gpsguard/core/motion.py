@@ -69,9 +69,9 @@ class MotionFrontEnd:
         if n == 0 or n % WINDOW_SAMPLES or yaw_rate_rps.size != n:
             raise ValueError(f"an epoch needs a multiple of {WINDOW_SAMPLES} samples of both "
                              f"signals, got {n} speed and {yaw_rate_rps.size} yaw rate")
-        stationary = bool(np.all(speed_mps <= 0.0))
+        stationary = bool((speed_mps <= 0.0).all())
         if stationary:
-            self._learn_bias(float(np.mean(yaw_rate_rps)))
+            self._learn_bias(float(yaw_rate_rps.mean()))
             rate = np.zeros(n)
         else:
             rate = yaw_rate_rps - self.gyro_bias_rps
@@ -86,13 +86,16 @@ class MotionFrontEnd:
 
 def _motion_from_samples(speed_mps: NDArray[np.float64], rate_rps: NDArray[np.float64],
                          stationary: bool) -> EpochMotion:
+    # ndarray methods rather than np.mean/np.cumsum/np.concatenate: on 10 samples their
+    # Python wrappers cost more than the arithmetic (same results; see docs/benchmarks.md)
     n_windows = speed_mps.size // WINDOW_SAMPLES
     step = (rate_rps * GRID_DT_S).reshape(n_windows, WINDOW_SAMPLES)
     # grid samples sit at the middle of their 10 ms slots (midpoint rule), so a sample's
     # heading relative to its window's start is the steps before it plus half its own
-    psi_in_window = np.cumsum(step, axis=1) - 0.5 * step
+    psi_in_window = step.cumsum(axis=1) - 0.5 * step
     window_total = step.sum(axis=1)
-    window_start = np.concatenate(([0.0], np.cumsum(window_total)[:-1]))
+    window_start = np.zeros(n_windows)
+    window_start[1:] = window_total[:-1].cumsum()
     features = np.empty((n_windows, WINDOW_SAMPLES, FEATURES_PER_SAMPLE))
     features[:, :, 0] = speed_mps.reshape(n_windows, WINDOW_SAMPLES)
     features[:, :, 1] = np.cos(psi_in_window)
@@ -102,7 +105,7 @@ def _motion_from_samples(speed_mps: NDArray[np.float64], rate_rps: NDArray[np.fl
         features=features.reshape(n_windows, WINDOW_SAMPLES * FEATURES_PER_SAMPLE),
         window_heading_rad=window_start,
         heading_change_rad=float(window_total.sum()),
-        speed_mps=float(np.mean(speed_mps)),
+        speed_mps=float(speed_mps.sum() / speed_mps.size),
         duration_s=speed_mps.size * GRID_DT_S,
         stationary=stationary,
     )

@@ -59,8 +59,8 @@ class OdometryReference:
         """East/north displacement for windows starting at ψ + ``window_heading_rad``."""
         psi = self.heading_rad + window_heading_rad
         c, s = np.cos(psi), np.sin(psi)
-        east = float(np.sum(c * body_disp_m[:, 0] - s * body_disp_m[:, 1]))
-        north = float(np.sum(s * body_disp_m[:, 0] + c * body_disp_m[:, 1]))
+        east = float((c * body_disp_m[:, 0] - s * body_disp_m[:, 1]).sum())
+        north = float((s * body_disp_m[:, 0] + c * body_disp_m[:, 1]).sum())
         return self.scale * east, self.scale * north
 
     def advance(self, heading_change_rad: float, duration_s: float, stationary: bool) -> None:

@@ -104,6 +104,7 @@ class Daemon:
         self.last_verdict: Verdict | None = None
         self.sent: list[can.Message] = []
         self._waiting: deque[PlacedEpoch] = deque()
+        self._can_failing = False
         self._queue: queue.Queue[tuple[str, Any, float]] = queue.Queue(QUEUE_LIMIT)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -116,8 +117,13 @@ class Daemon:
         except queue.Full:
             self.counters.dropped += 1
 
-    def on_message_received(self, msg: can.Message) -> None:  # python-can Listener
+    def on_message_received(self, msg: can.Message) -> None:
         self._put("can", msg)
+
+    def on_can_error(self, exc: Exception) -> None:
+        """The receive thread hit a bus error (link down, bus-off): report it, keep trying."""
+        self._put("can_error", exc)
+        self._stop.wait(0.2)  # no busy loop while the link stays down
 
     def _read_serial(self) -> None:
         while not self._stop.is_set():
@@ -135,7 +141,7 @@ class Daemon:
 
     def run(self) -> int:
         """Run until ``stop()``; returns the exit status."""
-        self._notifier = can.Notifier(self.bus, [self.on_message_received], timeout=0.1)
+        self._notifier = can.Notifier(self.bus, [_BusListener(self)], timeout=0.1)
         serial_thread = threading.Thread(target=self._read_serial, name="gps-serial", daemon=True)
         serial_thread.start()
         self._threads.append(serial_thread)
@@ -165,11 +171,19 @@ class Daemon:
         elif kind == "nmea":
             for epoch in self.nmea.feed(item, t_s):
                 self._on_epoch(epoch)
+        elif kind == "can_error":
+            self.counters.extra["can_errors"] = self.counters.extra.get("can_errors", 0) + 1
+            if not self._can_failing:
+                log.error("CAN receive failed: %s; retrying", item)
+                self._can_failing = True
         elif kind == "serial_error":
             log.error("GPS serial port failed: %s", item)
             self.counters.extra["serial_errors"] = self.counters.extra.get("serial_errors", 0) + 1
 
     def _on_can(self, msg: can.Message, receipt_s: float) -> None:
+        if self._can_failing:
+            log.warning("CAN receive recovered")
+            self._can_failing = False
         t_s = self.can_time.update(msg.timestamp, receipt_s)
         self.recorder.on_can(msg, t_s)
         for sample in self.decoder.decode(msg):
@@ -266,6 +280,19 @@ class Daemon:
         except can.CanError as exc:
             self.counters.extra["send_errors"] = self.counters.extra.get("send_errors", 0) + 1
             log.error("cannot send %s: %s", hex(msg.arbitration_id), exc)
+
+
+class _BusListener(can.Listener):
+    """python-can Listener for the Notifier: frames and errors go to the daemon's queue."""
+
+    def __init__(self, daemon: Daemon) -> None:
+        self.daemon = daemon
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.daemon.on_message_received(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self.daemon.on_can_error(exc)
 
 
 def _next(deadline: float, period: float, now: float, counters: Counters) -> float:

@@ -39,6 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     gps = parser.add_mutually_exclusive_group(required=True)
     gps.add_argument("--gps-port", help="serial device to write NMEA to")
     gps.add_argument("--gps-pty", action="store_true", help="create a pty and print its path")
+    gps.add_argument("--gps-fd", type=int, help="write NMEA to this inherited file descriptor "
+                     "(a pty master a test harness opened)")
     parser.add_argument("--nmea", type=Path, default=None, help="NMEA file to replay with a log")
     parser.add_argument("--gps-rate", type=float, default=10.0, help="NMEA epochs per second")
     parser.add_argument("--speed", type=float, default=1.0, help="times real time (default 1)")
@@ -47,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed for drawn attack parameters")
     parser.add_argument("--labels-out", type=Path, default=None, help="ground-truth epochs (JSON)")
     parser.add_argument("--loop", action="store_true", help="replay again and again")
+    parser.add_argument("--delay", type=float, default=0.0,
+                        help="wait this many seconds before the first frame (let the unit under "
+                             "test start)")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -70,13 +75,17 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
     try:
+        if args.delay > 0:
+            time.sleep(args.delay)
         while True:
             clock = ScaledClock(first_s, args.speed)
             replayer = Replayer(bus, write, clock, None if args.quiet else _progress(total_s))
             stats = replayer.run(events_factory(), first_s, first_s)
             if not args.quiet:
                 print(f"\r{stats.frames} frames, {stats.epochs} GPS epochs sent; "
-                      f"largest lateness {stats.late_s * 1e3:.2f} ms", file=sys.stderr)
+                      f"largest lateness {stats.late_s * 1e3:.2f} ms"
+                      + (f"; {stats.send_errors} frames failed to send" if stats.send_errors else ""),
+                      file=sys.stderr)
             if stopping or not args.loop:
                 break
     finally:
@@ -110,6 +119,8 @@ def _gps_writer(args: argparse.Namespace) -> tuple[int, Callable[[bytes], object
         os.set_blocking(master, False)
         print(os.ttyname(slave), flush=True)
         return master, _nonblocking_writer(master)
+    if args.gps_fd is not None:
+        return args.gps_fd, lambda data: os.write(args.gps_fd, data)
     fd = os.open(args.gps_port, os.O_WRONLY | os.O_NOCTTY)
     return fd, lambda data: os.write(fd, data)
 

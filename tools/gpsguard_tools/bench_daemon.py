@@ -1,0 +1,390 @@
+"""The daemon under load: per-epoch latency, steady-state CPU and memory.
+
+Each measurement runs in a child process (``python -m gpsguard_tools.bench_daemon``), so none
+of the benchmark's own state (torch, the evaluation's arrays) shares the daemon's interpreter.
+The child starts the daemon in-process with the demo's harness (``demo.run_scenario``: a
+python-can ``virtual`` bus, a pty as the GPS port, the replayer) on a ScaledClock at rate 1.0,
+i.e. in real time. A ``virtual`` bus cannot reach another process, so the replayer shares the
+daemon's process; what belongs to the daemon is told apart as follows.
+
+Stamps come from wrapping methods of ``Daemon`` in the child only (``_instrumented``, undone
+afterwards; the daemon's code knows nothing of it), all on the daemon's own clock:
+
+- ``written``: the replayer hands the epoch's NMEA to ``os.write`` on the pty (``nmea_filter``);
+- ``assembled``: the main loop has parsed the epoch (``_on_epoch``);
+- ``started``: the epoch's CAN data is there and processing starts (``_process``);
+- ``verdict``: the pipeline's Verdict reaches ``_on_verdict``;
+- ``sent``: each ALERT/STATUS frame is handed to ``bus.send`` (``_send``); the demo's listener
+  stamps its arrival on the bus.
+
+CPU is the daemon's own threads (main loop, serial reader, its bus Notifier) read from their
+per-thread CPU clocks; the replayer and the listener are reported beside them, not in them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import tty
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+WARMUP_S = 5.0
+"""Skipped at the start: the NMEA reader learns the sentence set, the clock trackers settle."""
+HEAVY = ("torch", "matplotlib")
+
+
+@dataclass
+class _Probe:
+    """Stamps (daemon clock, s) keyed by the epoch's UTC time in centiseconds of the day."""
+
+    written: dict[int, float] = field(default_factory=dict)
+    assembled: dict[int, float] = field(default_factory=dict)
+    started: dict[int, float] = field(default_factory=dict)
+    verdict: dict[int, float] = field(default_factory=dict)
+    alarm: dict[int, bool] = field(default_factory=dict)
+    transitions: list[tuple[str, int]] = field(default_factory=list)
+    sent: list[tuple[int, float]] = field(default_factory=list)
+    daemon: Any = None
+    loop_thread: threading.Thread | None = None
+
+
+def _key(utc_time_s: float) -> int:
+    return round(utc_time_s * 100.0)
+
+
+def _nmea_key(data: bytes) -> int:
+    """The UTC time of the first sentence (hhmmss.ss), as ``_key`` of the parsed epoch."""
+    hhmmss = data.split(b",", 2)[1].decode("ascii")
+    return _key(int(hhmmss[0:2]) * 3600 + int(hhmmss[2:4]) * 60 + float(hhmmss[4:]))
+
+
+@contextmanager
+def _instrumented(probe: _Probe) -> Iterator[None]:
+    """Wrap the Daemon's methods in this process to stamp every epoch; restored on exit."""
+    from gpsguard.runtime.service import Daemon
+
+    names = ("run", "_on_epoch", "_process", "_on_verdict", "_send")
+    original = {name: getattr(Daemon, name) for name in names}
+
+    def run(self: Any) -> int:
+        probe.daemon, probe.loop_thread = self, threading.current_thread()
+        return int(original["run"](self))
+
+    def on_epoch(self: Any, epoch: Any) -> None:
+        probe.assembled.setdefault(_key(epoch.utc_time_s), self.clock.monotonic())
+        original["_on_epoch"](self, epoch)
+
+    def process(self: Any, placed: Any) -> None:
+        probe.started[_key(placed.epoch.utc_time_s)] = self.clock.monotonic()
+        original["_process"](self, placed)
+
+    def on_verdict(self: Any, result: Any, verdict: Any, epoch: Any) -> None:
+        key = _key(epoch.utc_time_s)
+        probe.verdict[key] = self.clock.monotonic()
+        before = self.states.event
+        original["_on_verdict"](self, result, verdict, epoch)
+        probe.alarm[key] = before is not None or self.states.event is not None
+        if (before is None) != (self.states.event is None):
+            probe.transitions.append(("onset" if before is None else "clear", key))
+
+    def send(self: Any, msg: Any) -> None:
+        probe.sent.append((msg.arbitration_id, self.clock.monotonic()))
+        original["_send"](self, msg)
+
+    wrapped = {"run": run, "_on_epoch": on_epoch, "_process": process,
+               "_on_verdict": on_verdict, "_send": send}
+    for name, method in wrapped.items():
+        setattr(Daemon, name, method)
+    try:
+        yield
+    finally:
+        for name, method in original.items():
+            setattr(Daemon, name, method)
+
+
+def _percentiles_ms(seconds: list[float]) -> dict[str, float | int | None]:
+    if not seconds:
+        return {"n": 0, "p50_ms": None, "p99_ms": None, "max_ms": None}
+    ms = 1e3 * np.asarray(seconds)
+    return {"n": int(ms.size), "p50_ms": float(np.percentile(ms, 50)),
+            "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max())}
+
+
+def _latency_child(minutes: float, seed: int, out: Path) -> dict[str, Any]:
+    from gpsguard_tools.demo import run_scenario
+    from gpsguard_tools.replay_cli import ReplayArgumentError, plan_attacks
+    from gpsguard_tools.synth import synthesize_drive
+
+    drive = synthesize_drive(seed, minutes)
+    # one small-bias attack in the middle: the onset/clear ALERTs and the alarm-time path
+    # (a drive too short for the attack's lead-in and lead-out runs clean)
+    try:
+        specs = plan_attacks(drive, [("small-bias", {"onset": 30.0 * minutes})], seed)
+    except ReplayArgumentError:
+        specs = []
+    probe = _Probe()
+
+    def stamp(t_rel_s: float, data: bytes) -> bytes:
+        probe.written[_nmea_key(data)] = t_rel_s
+        return data
+
+    with _instrumented(probe):
+        result = run_scenario(out, 1.0, drive, specs, stamp, announce=False)
+    start = result.start_s
+    # after the last CAN frame an epoch can only time out waiting for it: the replay's end
+    can_end_s = min(drive.speed_t_s[-1], drive.yaw_t_s[-1]) - start
+    keys = [k for k in probe.verdict
+            if k in probe.written and WARMUP_S <= probe.written[k] < can_end_s]
+
+    def leg(a: dict[int, float], b: dict[int, float], subset: list[int]) -> list[float]:
+        return [b[k] - a[k] for k in subset if k in a and k in b]
+
+    written = {k: t + start for k, t in probe.written.items()}
+    alarm = [k for k in keys if probe.alarm.get(k)]
+    clean = [k for k in keys if not probe.alarm.get(k)]
+    return {
+        "minutes": minutes, "seed": seed,
+        "attack": f"small-bias, onset {specs[0].onset_s - start:.1f} s" if specs else None,
+        "epochs_written": len(probe.written), "verdicts": len(keys),
+        "gps_period_ms": 1e3 * float(np.median(np.diff(sorted(probe.written.values())))),
+        "write_to_verdict": _percentiles_ms(leg(written, probe.verdict, keys)),
+        "write_to_verdict_clean": _percentiles_ms(leg(written, probe.verdict, clean)),
+        "write_to_verdict_alarm": _percentiles_ms(leg(written, probe.verdict, alarm)),
+        "write_to_verdict_less_can_wait": _percentiles_ms(
+            [a + b for a, b in zip(leg(written, probe.assembled, keys),
+                                   leg(probe.started, probe.verdict, keys), strict=True)]),
+        "legs": {"nmea_in": _percentiles_ms(leg(written, probe.assembled, keys)),
+                 "can_wait": _percentiles_ms(leg(probe.assembled, probe.started, keys)),
+                 "compute": _percentiles_ms(leg(probe.started, probe.verdict, keys))},
+        "alert_frames": _transition_frames(probe, written, result.capture.alerts),
+        "bus": _bus_leg(probe, result.capture),
+        "outcomes": [o.__dict__ for o in result.outcomes], "false_alarms": result.false_alarms,
+        "replay_late_ms": 1e3 * float(result.facts["replay_late_s"]),
+    }
+
+
+def _transition_frames(probe: _Probe, written: dict[int, float],
+                       alerts: list[tuple[float, dict[str, Any]]]) -> list[dict[str, Any]]:
+    """NMEA write → arrival on the bus of each onset and clear ALERT (the frames an epoch causes)."""
+    frames = []
+    for kind, key in probe.transitions:
+        t_verdict = probe.verdict[key]
+        active = kind == "onset"
+        arrival = next((t for t, sig in alerts if t >= t_verdict and bool(sig["ACTIVE"]) is active),
+                       None)
+        if arrival is not None and key in written:
+            frames.append({"kind": kind, "write_to_frame_ms": 1e3 * (arrival - written[key]),
+                           "verdict_to_frame_ms": 1e3 * (arrival - t_verdict)})
+    return frames
+
+
+def _bus_leg(probe: _Probe, capture: Any) -> dict[str, Any]:
+    """``bus.send`` → arrival at the listener for every ALERT and STATUS frame."""
+    delays = []
+    for frame_id, arrived in ((capture.codec.alert_id, capture.alerts),
+                              (capture.codec.status_id, capture.status)):
+        sent = [t for i, t in probe.sent if i == frame_id]
+        delays += [a - s for (a, _), s in zip(arrived, sent, strict=False)]
+    return _percentiles_ms(delays)
+
+
+def _thread_cpu_s(threads: list[threading.Thread]) -> dict[str, float]:
+    """CPU seconds so far of each live thread, by name (a repeated name gets its index)."""
+    out = {}
+    for i, thread in enumerate(threads):
+        if thread.ident is not None and thread.is_alive():
+            name = thread.name if thread.name not in out else f"{thread.name} #{i}"
+            out[name] = time.clock_gettime(time.pthread_getcpuclockid(thread.ident))
+    return out
+
+
+def _rss_mb() -> dict[str, float]:
+    status = Path("/proc/self/status").read_text()
+    values = {}
+    for line in status.splitlines():
+        key, _, rest = line.partition(":")
+        if key in ("VmRSS", "VmHWM"):
+            values[key] = int(rest.split()[0]) / 1024.0
+    return values
+
+
+def _steady_child(seconds: float, seed: int, out: Path) -> dict[str, Any]:
+    from gpsguard_tools.demo import run_scenario
+    from gpsguard_tools.synth import synthesize_drive
+
+    drive = synthesize_drive(seed, (WARMUP_S + seconds + 3.0) / 60.0)
+    before_run = _rss_mb()
+    probe = _Probe()
+    marks: dict[str, dict[str, float]] = {}
+    thread_cpu: dict[str, dict[str, float]] = {}
+    rss: list[tuple[float, float]] = []
+
+    def daemon_threads() -> list[threading.Thread]:
+        d = probe.daemon
+        readers = [r for r in d._notifier._readers if isinstance(r, threading.Thread)]
+        return [t for t in (probe.loop_thread, *d._threads, *readers) if t is not None]
+
+    def mark(name: str) -> None:
+        threads = _thread_cpu_s(daemon_threads())
+        marks[name] = {"wall_s": time.monotonic(), "daemon_cpu_s": sum(threads.values()),
+                       "process_cpu_s": time.process_time(), **_rss_mb()}
+        thread_cpu[name] = threads
+
+    def sample(t_rel_s: float, data: bytes) -> bytes:
+        if t_rel_s >= WARMUP_S and "start" not in marks:
+            mark("start")
+        elif t_rel_s >= WARMUP_S + seconds and "end" not in marks:
+            mark("end")
+        if not rss or t_rel_s - rss[-1][0] >= 1.0:
+            rss.append((t_rel_s, _rss_mb()["VmRSS"]))
+        return data
+
+    with _instrumented(probe):
+        result = run_scenario(out, 1.0, drive, [], sample, announce=False)
+    start, end = marks["start"], marks["end"]
+    wall = end["wall_s"] - start["wall_s"]
+    steady = [mb for t, mb in rss if t >= WARMUP_S]
+    return {
+        "seconds": wall, "can_frames": result.facts["frames"], "gps_epochs": result.facts["epochs"],
+        "daemon_cpu_percent": 100.0 * (end["daemon_cpu_s"] - start["daemon_cpu_s"]) / wall,
+        "process_cpu_percent": 100.0 * (end["process_cpu_s"] - start["process_cpu_s"]) / wall,
+        "daemon_thread_cpu_percent": {
+            name: 100.0 * (cpu - thread_cpu["start"].get(name, 0.0)) / wall
+            for name, cpu in thread_cpu["end"].items()},
+        "rss_mb_before_run": before_run["VmRSS"], "rss_mb_at_start": start["VmRSS"],
+        "rss_mb_at_end": end["VmRSS"], "rss_mb_max_steady": max(steady),
+        "peak_rss_mb": _rss_mb()["VmHWM"],
+        "rss_mb_per_s": [(round(t, 1), round(mb, 2)) for t, mb in rss],
+        "heavy_modules": sorted(m for m in sys.modules if m.split(".")[0] in HEAVY),
+        "false_alarms": result.false_alarms,
+    }
+
+
+def _child(kind: str, value: float, seed: int) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory(prefix=f"gpsguard-bench-{kind}-") as tmp:
+        if kind == "latency":
+            return _latency_child(value, seed, Path(tmp))
+        return _steady_child(value, seed, Path(tmp))
+
+
+def _run_child(kind: str, value: float, seed: int) -> dict[str, Any]:
+    command = [sys.executable, "-m", "gpsguard_tools.bench_daemon", kind, str(value), str(seed)]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=3600)
+    if done.returncode != 0:
+        raise RuntimeError(f"bench child {kind} failed ({done.returncode}):\n{done.stderr[-3000:]}")
+    result: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
+    return result
+
+
+def latency(minutes: float, seed: int = 7) -> dict[str, Any]:
+    """Per-epoch latency over a ``minutes``-long real-time replay with one small-bias attack."""
+    return _run_child("latency", minutes, seed)
+
+
+def steady_state(seconds: float, seed: int = 8) -> dict[str, Any]:
+    """CPU and memory over ``seconds`` of 100 Hz speed + 100 Hz yaw rate + 10 Hz GPS."""
+    return _run_child("steady", seconds, seed)
+
+
+def _wait4_maxrss_mb(command: list[str], **popen: Any) -> tuple[int, float]:
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, **popen)
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return proc.returncode, usage.ru_maxrss / 1024.0
+
+
+def import_baselines() -> dict[str, float]:
+    """Peak RSS of a bare interpreter and of one that imported what the daemon imports."""
+    runtime = ("import numpy, can, cantools, serial, pynmea2, can.interfaces.virtual; "
+               "import gpsguard.runtime.assemble, gpsguard.runtime.service, gpsguard.commands.run")
+    out = {}
+    for name, code in (("interpreter_mb", "pass"), ("numpy_mb", "import numpy"),
+                       ("runtime_imports_mb", runtime)):
+        code_ok, mb = _wait4_maxrss_mb([sys.executable, "-c", code])
+        if code_ok != 0:
+            raise RuntimeError(f"baseline {name} failed")
+        out[name] = mb
+    return out
+
+
+def _proc_cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _proc_rss_mb(pid: int) -> dict[str, float]:
+    values = {}
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        key, _, rest = line.partition(":")
+        if key in ("VmRSS", "VmHWM"):
+            values[key] = int(rest.split()[0]) / 1024.0
+    return values
+
+
+def idle_service(idle_s: float = 10.0) -> dict[str, Any]:
+    """``gpsguard run`` as deployed (a process of its own), ready but with no input."""
+    from gpsguard_tools.demo import demo_config_text
+
+    with tempfile.TemporaryDirectory(prefix="gpsguard-bench-run-") as tmp:
+        work = Path(tmp)
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        config = work / "gpsguard.toml"
+        config.write_text(demo_config_text(work, f"bench-{os.getpid()}", os.ttyname(slave)))
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        sock.bind(str(work / "notify.sock"))
+        sock.settimeout(60.0)
+        env = dict(os.environ, NOTIFY_SOCKET=str(work / "notify.sock"))
+        proc = subprocess.Popen([sys.executable, "-m", "gpsguard", "run", "--config", str(config)],
+                                env=env, stderr=subprocess.PIPE)
+        try:
+            while b"READY=1" not in sock.recv(4096):
+                pass
+            maps = Path(f"/proc/{proc.pid}/maps").read_text()
+            cpu0, t0 = _proc_cpu_s(proc.pid), time.monotonic()
+            time.sleep(idle_s)  # the measured interval itself
+            cpu1, t1 = _proc_cpu_s(proc.pid), time.monotonic()
+            rss = _proc_rss_mb(proc.pid)
+            proc.send_signal(signal.SIGTERM)
+            code = proc.wait(timeout=10.0)
+        finally:
+            proc.kill()
+            sock.close()
+            os.close(master)
+            os.close(slave)
+    return {"rss_mb": rss["VmRSS"], "peak_rss_mb": rss["VmHWM"],
+            "idle_cpu_percent": 100.0 * (cpu1 - cpu0) / (t1 - t0), "idle_s": t1 - t0,
+            "exit_code": code,
+            "heavy_libraries_mapped": sorted({h for h in HEAVY if f"/{h}/" in maps})}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Child entry: ``latency MINUTES SEED`` or ``steady SECONDS SEED``; JSON on stdout."""
+    parser = argparse.ArgumentParser(prog="python -m gpsguard_tools.bench_daemon")
+    parser.add_argument("kind", choices=("latency", "steady"))
+    parser.add_argument("value", type=float)
+    parser.add_argument("seed", type=int)
+    args = parser.parse_args(argv)
+    result = _child(args.kind, args.value, args.seed)
+    result["child_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

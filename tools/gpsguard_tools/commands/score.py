@@ -1,0 +1,33 @@
+"""gpsguard score: a bench run's candump capture against the replayer's labels."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+from gpsguard_tools.score import Capture, score
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("captures", type=Path, nargs="+", help="candump -L logs (in order)")
+    parser.add_argument("--labels", type=Path, required=True, help="replay --labels-out file")
+    parser.add_argument("--json", action="store_true", help="print JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    result = score(Capture.read(*args.captures), json.loads(args.labels.read_text()))
+    if args.json:
+        print(json.dumps(dataclasses.asdict(result), indent=2))
+        return 0
+    print(f"STATUS: {result.status_frames} frames, median period {result.status_median_period_s} s, "
+          f"{result.status_crc_failures} CRC failures, {result.status_counter_lost} lost (counter)")
+    print(f"ALERT: {result.alert_frames} frames, {result.alert_crc_failures} CRC failures")
+    for a in result.attacks:
+        detected = "missed" if a["detected_rel_s"] is None else (
+            f"detected at {a['detected_rel_s']:.2f} s ({a['epochs_late']:.1f} epochs after the first "
+            f"attacked epoch), type {'right' if a['type_correct'] else 'WRONG'}")
+        print(f"{a['kind']} injected at {a['onset_rel_s']:.2f} s: {detected}")
+    print(f"false alarms: {result.false_alarms}")
+    return 0
