@@ -5,7 +5,8 @@ epoch is cut into 0.1 s steps, and each step's 10 grid samples (at the middles o
 10 ms slots) are taken from the CAN ring buffers. Every step goes through the same
 front end, predictor and monitor that ``gpsguard evaluate`` runs; the fix is given to the
 last step. A receiver slower than 10 Hz therefore gets the predicted displacement summed
-over the consecutive windows between its fixes.
+over the consecutive windows between its fixes; a faster one (20 Hz) is decimated to 10 Hz.
+Receiver rates whose epochs fall on the 0.1 s grid work exactly: 1, 2, 5, 10 and 20 Hz.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from gpsguard.runtime.buffers import SignalBuffer
 from gpsguard.runtime.timebase import UtcTracker
 
 STEP_S = WINDOW_SAMPLES * GRID_DT_S
+DECIMATE_TOLERANCE_S = 0.005
 MAX_STEPS = 30
 """More than 3 s since the previous epoch: the GPS was lost; start again from this fix."""
 
@@ -64,6 +66,7 @@ class LivePipeline:
         self.frame: LocalFrame | None = None
         self._last_utc_s: float | None = None
         self.dropped_epochs = 0
+        self.decimated_epochs = 0
 
     def on_speed(self, t_s: float, speed_mps: float) -> None:
         self.speed.append(t_s, speed_mps)
@@ -94,10 +97,14 @@ class LivePipeline:
             return EpochResult(t_fix, None, fix is not None, False)
         # the interval comes from the receiver's own clock (exact); the mapping onto the
         # daemon clock only places the CAN window, so a late delivery never stretches it
-        steps = int(round((utc_s - self._last_utc_s) / STEP_S))
-        if steps <= 0:
-            self.dropped_epochs += 1
+        elapsed = utc_s - self._last_utc_s
+        if elapsed <= 0.0:
+            self.dropped_epochs += 1  # a repeated or out-of-order epoch
             return None
+        if elapsed < STEP_S - DECIMATE_TOLERANCE_S:
+            self.decimated_epochs += 1  # a receiver faster than 10 Hz: every other one
+            return None
+        steps = int(round(elapsed / STEP_S))
         self._last_utc_s = utc_s
         if steps > MAX_STEPS:
             self.monitor.sensors_lost()

@@ -1,0 +1,73 @@
+"""The daemon's live pipeline on its own: receiver rates, GPS gaps, late CAN."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+
+import numpy as np
+import pytest
+
+from gpsguard.artifacts import bundled_path, load_calibration, load_model
+from gpsguard.core.detector import Detector
+from gpsguard.core.geo import LocalFrame
+from gpsguard.core.monitor import GPSGUARD, Monitor
+from gpsguard.nmea import GpsEpoch
+from gpsguard.runtime.pipeline import LivePipeline
+
+
+def pipeline() -> LivePipeline:
+    model = load_model(bundled_path("model.npz"))
+    cal = load_calibration(bundled_path("calibration.json"), model)
+    return LivePipeline(Monitor(Detector(cal), config=GPSGUARD), model, 0.25, 0.25)
+
+
+def epoch(utc_s: float, lat: float, lon: float, receive_s: float) -> GpsEpoch:
+    return GpsEpoch(utc_time_s=utc_s % 86400.0, utc_date=datetime.fromtimestamp(utc_s, UTC).date(),
+                    valid=True, lat_deg=lat, lon_deg=lon, speed_mps=None, course_deg=None,
+                    satellites=12, hdop=0.8, fix_quality=1, sentence_types=("GGA", "RMC"),
+                    receive_s=receive_s, raw_lines=())
+
+
+def drive_straight(rate_hz: float, seconds: float = 60.0, speed_mps: float = 15.0,
+                   latency_s: float = 0.05, step_m: float = 0.0, step_at_s: float = 1e9) -> list:
+    """A car driving east at constant speed; CAN at 100 Hz, GPS at ``rate_hz``.
+
+    The speedometer over-reads by 1.75 %, the middle of the range the bundled model was
+    trained on (a perfect one would look 1.75 % slow to it: 0.26 m per 1 Hz epoch).
+    """
+    p = pipeline()
+    frame = LocalFrame(37.4, -122.0)
+    utc0 = 1_700_000_000.0
+    verdicts = []
+    period = 1.0 / rate_hz
+    next_fix = period
+    for i in range(int(seconds * 100)):
+        t = i * 0.01
+        p.on_speed(t, speed_mps * 1.0175)
+        p.on_yaw_rate(t, 0.0)
+        if t + 1e-9 >= next_fix + latency_s:
+            east = speed_mps * next_fix + (step_m if next_fix >= step_at_s else 0.0)
+            lat, lon = frame.to_lat_lon(east, 0.0)
+            result = p.on_gps(epoch(utc0 + next_fix, float(lat), float(lon), t))
+            if result is not None and result.verdict is not None:
+                verdicts.append(result.verdict)
+            next_fix += period
+    return verdicts
+
+
+@pytest.mark.parametrize("rate_hz", [1.0, 5.0, 10.0, 20.0])
+def test_clean_driving_at_any_receiver_rate_gives_a_verdict_per_fix_and_no_alarm(
+        rate_hz: float) -> None:
+    verdicts = drive_straight(rate_hz)
+    assert len(verdicts) >= 0.9 * 60 * min(rate_hz, 10.0)
+    assert not any(v.anomalous for v in verdicts)
+    # a 1 Hz fix is compared with the sum of its ten 0.1 s windows
+    moving = [v for v in verdicts if v.heading_known]
+    expected = 15.0 / min(rate_hz, 10.0)
+    assert np.median([np.hypot(*v.predicted_en) for v in moving]) == pytest.approx(expected, rel=0.03)
+
+
+def test_a_position_jump_at_1_hz_is_flagged() -> None:
+    verdicts = drive_straight(1.0, step_m=3.0, step_at_s=40.0)
+    flagged = [v for v in verdicts if v.anomalous]
+    assert flagged and abs(flagged[0].t_s - 40.05) < 1.1
