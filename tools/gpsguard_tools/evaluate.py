@@ -163,9 +163,14 @@ def run_task(setup: EvalSetup, session_index: int, path: str, attack: str) -> Ta
     track = attack_track(prepared)
     still = attacks.still_at(track, prepared.gps_t_s)
     kind_index = attacks.ATTACK_KINDS.index(attack)
+    scaled = rows.scaled_step_m()
     for repeat in range(setup.repeats):
         rng = np.random.default_rng([setup.seed, session_index, kind_index, repeat])
-        spec = attacks.draw_attack(attack, track, rng, rows.scaled_step_m())
+        if attack == "small-bias-scaled" and scaled is None:
+            # only run when the static threshold is below the paper's 1.41 m step
+            spec = None
+        else:
+            spec = attacks.draw_attack(attack, track, rng, scaled)
         if spec is None:
             result.records += [RunRecord(r, attack, prepared.name, repeat, False)
                                for r in factories]
