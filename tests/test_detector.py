@@ -91,6 +91,10 @@ def test_gpsguard_typing_tells_a_turn_from_a_biased_step() -> None:
     turned = (2.0 * math.cos(math.radians(60)), 2.0 * math.sin(math.radians(60)))
     assert det.decide(errors(2.0, 20.0, 20.0, gps=turned, pred=(2, 0))).attack is \
         AttackType.TURN_BY_TURN
+    # the same turned shape, but at once 4x the static threshold: a sideways step, not a ramp
+    sideways = (2.0 * math.cos(math.radians(60)) * 4, 2.0 * math.sin(math.radians(60)) * 4)
+    assert det.decide(errors(7.2, 20.0, 20.0, gps=sideways, pred=(8, 0))).attack is \
+        AttackType.SMALL_BIAS
     stepped = (2.0 + 1.5, 1.5)
     assert det.decide(errors(math.hypot(1.5, 1.5), 36.0, 20.0, gps=stepped,
                              pred=(2, 0))).attack is AttackType.SMALL_BIAS
