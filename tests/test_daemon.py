@@ -11,9 +11,10 @@ from gpsguard.artifacts import bundled_path, load_calibration, load_model
 from gpsguard.core.detector import Detector
 from gpsguard.core.monitor import GPSGUARD, Monitor
 from gpsguard.frames import CounterChecker, DaemonState
-from gpsguard_tools.demo import ScenarioResult, run_demo, run_scenario, spoofed_track
+from gpsguard_tools.demo import ScenarioResult, run_demo, run_scenario
 from gpsguard_tools.drive import Drive
 from gpsguard_tools.prepare import epoch_fixes, predict_bodies, prepare_drive, run_monitor
+from gpsguard_tools.replay_cli import attacked_track
 from gpsguard_tools.synth import synthesize_drive
 
 SPEED = 10.0
@@ -30,7 +31,7 @@ def offline_onsets(drive: Drive, result: ScenarioResult) -> list[float]:
     from gpsguard_tools.demo import script_attacks
 
     specs = script_attacks(drive)
-    track = spoofed_track(drive, specs)
+    track = attacked_track(drive, specs, 10.0)
     gps10 = Drive(drive.name, drive.speed_t_s, drive.speed_kmh, drive.yaw_t_s,
                   drive.yaw_rate_dps_cw, track.t_s, track.lat_deg, track.lon_deg)
     prepared = prepare_drive(gps10)

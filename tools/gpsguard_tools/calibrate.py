@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from gpsguard.core.detector import AdaptiveDbscan, Calibration
 from gpsguard.core.predictor import Predictor
-from gpsguard_tools.prepare import PreparedDrive, epoch_fixes, predict_bodies
+from gpsguard_tools.prepare import PreparedDrive, epoch_fixes, monitor_verdicts, predict_bodies
 from gpsguard_tools.train import observing_monitor
 
 MIN_MARGIN = 1.2
@@ -53,14 +53,8 @@ def clean_errors(drive: PreparedDrive, predictor: Predictor) -> CleanErrors:
     speed: list[float] = []
     still: list[float] = []
     offsets: list[float] = []
-    for motion, body, fix in zip(drive.motions, predict_bodies(drive, predictor), fixes,
-                                 strict=True):
-        if motion is None or body is None:
-            monitor.sensors_lost()
-            continue
-        verdict = monitor.update(motion, body, fix)
-        if verdict is None:
-            continue
+    for _, motion, verdict in monitor_verdicts(monitor, drive, predict_bodies(drive, predictor),
+                                               fixes):
         disp.append(verdict.displacement_error_m)
         speed.append(verdict.speed_error_mps)
         if motion.stationary:

@@ -28,7 +28,8 @@ from gpsguard_tools import attacks
 from gpsguard_tools.drive import Drive
 from gpsguard_tools.evaluate import attack_track
 from gpsguard_tools.prepare import prepare_drive
-from gpsguard_tools.replay import Event, GpsTrack, Replayer, drive_events, gps_track
+from gpsguard_tools.replay import Event, Replayer, drive_events
+from gpsguard_tools.replay_cli import attacked_track
 from gpsguard_tools.synth import synthesize_drive
 
 DEMO_SEED = 424_242
@@ -168,19 +169,6 @@ class ScenarioResult:
     facts: dict[str, Any]
 
 
-def spoofed_track(drive: Drive, specs: list[attacks.AttackSpec], rate_hz: float = 10.0) -> GpsTrack:
-    """The drive's GPS at ``rate_hz`` with every scripted attack applied."""
-    prepared = prepare_drive(drive)
-    still = attacks.still_at(attack_track(prepared), drive.gps_t_s)
-    oe = np.zeros(drive.gps_t_s.size)
-    on = np.zeros(drive.gps_t_s.size)
-    for spec in specs:
-        de, dn = attacks.offsets(spec, drive.gps_t_s, prepared.gps_east_m, prepared.gps_north_m,
-                                 still)
-        oe, on = oe + de, on + dn
-    return gps_track(drive, rate_hz, (oe, on))
-
-
 def run_scenario(out: Path, speed: float, drive: Drive, specs: list[attacks.AttackSpec],
                  nmea_filter: Callable[[float, bytes], bytes | None] | None = None,
                  announce: bool = True) -> ScenarioResult:
@@ -188,7 +176,7 @@ def run_scenario(out: Path, speed: float, drive: Drive, specs: list[attacks.Atta
 
     ``nmea_filter(t_rel_s, data)`` may rewrite or drop (None) each NMEA epoch — a GPS outage.
     """
-    track = spoofed_track(drive, specs)
+    track = attacked_track(drive, specs, 10.0)
     codec = FrameCodec()
     events = list(drive_events(drive, track, codec))
     return run_events(out, speed, lambda channel, port, d: demo_config_text(d, channel, port),

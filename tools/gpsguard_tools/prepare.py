@@ -11,6 +11,7 @@ epoch has no fix (a 1 Hz receiver has one every tenth epoch, a tunnel none).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -134,6 +135,19 @@ class RunResult:
     attack: NDArray[np.int8]
 
 
+def monitor_verdicts(monitor: EpochMonitor, prepared: PreparedDrive,
+                     bodies: list[NDArray[np.float64] | None],
+                     fixes: list[GpsFix | None]) -> Iterator[tuple[int, EpochMotion, Verdict]]:
+    """Feed every epoch to ``monitor``; yields (epoch index, motion, verdict) per verdict."""
+    for k, (motion, body, fix) in enumerate(zip(prepared.motions, bodies, fixes, strict=True)):
+        if motion is None or body is None:
+            monitor.sensors_lost()
+            continue
+        verdict = monitor.update(motion, body, fix)
+        if verdict is not None:
+            yield k, motion, verdict
+
+
 def run_monitor(monitor: EpochMonitor, prepared: PreparedDrive,
                 bodies: list[NDArray[np.float64] | None],
                 fixes: list[GpsFix | None]) -> RunResult:
@@ -143,13 +157,7 @@ def run_monitor(monitor: EpochMonitor, prepared: PreparedDrive,
     flagged = np.zeros(n, dtype=bool)
     score = np.zeros(n)
     attack = np.zeros(n, dtype=np.int8)
-    for k, (motion, body, fix) in enumerate(zip(prepared.motions, bodies, fixes, strict=True)):
-        if motion is None or body is None:
-            monitor.sensors_lost()
-            continue
-        verdict = monitor.update(motion, body, fix)
-        if verdict is None:
-            continue
+    for k, _, verdict in monitor_verdicts(monitor, prepared, bodies, fixes):
         decided[k] = True
         flagged[k] = verdict.anomalous
         score[k] = verdict.score
