@@ -1,0 +1,52 @@
+"""Calibration: the leave-one-session-out margin, short drives and other input rates."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gpsguard.cli import main
+from gpsguard_tools import hdd
+from gpsguard_tools.calibrate import MIN_MARGIN, loso_margin
+from gpsguard_tools.synth import synthesize_drive
+
+
+def test_the_margin_covers_the_worst_held_out_session() -> None:
+    # session 2's largest error is 1.5x the others': the margin must be at least that, +10 %
+    assert loso_margin([1.0, 1.0, 1.5]) == pytest.approx(1.65)
+    assert loso_margin([1.0, 1.01, 0.99]) == MIN_MARGIN
+    assert loso_margin([2.0]) == MIN_MARGIN
+
+
+def write_resampled(tmp: Path, seed: int, speed_every: int, gps_every: int) -> Path:
+    """A 3-minute drive with speed at 100/speed_every Hz and GPS at 100/gps_every Hz."""
+    d = synthesize_drive(seed, 3.0)
+    d = replace(d, speed_t_s=d.speed_t_s[::speed_every], speed_kmh=d.speed_kmh[::speed_every],
+                gps_t_s=d.gps_t_s[::gps_every], lat_deg=d.lat_deg[::gps_every],
+                lon_deg=d.lon_deg[::gps_every])
+    out = tmp / f"s{seed}"
+    hdd.write_drive(d, out)
+    return out
+
+
+@pytest.mark.parametrize(("speed_every", "gps_every", "epochs_per_min"),
+                         [(1, 1, 600), (2, 100, 60)], ids=["100Hz", "50Hz-speed-1Hz-gps"])
+def test_calibration_works_on_short_drives_at_other_rates(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                          speed_every: int, gps_every: int,
+                                                          epochs_per_min: int) -> None:
+    for seed in (41, 42):
+        write_resampled(tmp_path / "drives", seed, speed_every, gps_every)
+    out = tmp_path / "cal.json"
+    assert main(["calibrate", str(tmp_path / "drives"), "--out", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    section = json.loads(out.read_text())["predictors"]["mlp"]
+    # two 3-minute drives: about 6 minutes of compared epochs, and the command says how many
+    assert 0.8 * 6 * epochs_per_min <= section["epochs_used"] <= 6 * epochs_per_min
+    assert f"{section['epochs_used']} epochs from 2 sessions" in printed
+    for key in ("displacement_threshold_m", "speed_threshold_mps", "mu0_m", "sigma0_m"):
+        assert np.isfinite(section[key]) and section[key] > 0
+    assert section["n0"] == section["epochs_used"]
