@@ -137,3 +137,31 @@ def test_each_kind_of_bad_config_exits_78_naming_the_key(tmp_path: Path, pty_pat
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1, done.stderr  # one clear message
     assert str(config) in lines[0] and named in lines[0], lines[0]
+
+
+def test_a_restart_keeps_what_the_adaptive_detector_learnt(tmp_path: Path, pty_path: str,
+                                                         notify_socket: tuple[socket.socket, str]) -> None:
+    from gpsguard.artifacts import bundled_path, load_model
+    from gpsguard.faultlog import file_identity
+    from gpsguard.runtime.state import AdaptiveState, StateStore
+
+    sock, sock_path = notify_socket
+    config = write_config(tmp_path, pty_path)
+    identity = {"model_identity": load_model(bundled_path("model.npz")).identity,
+                "calibration_sha256": file_identity(bundled_path("calibration.json"))["sha256"],
+                "mode": "gpsguard"}
+    store = StateStore(tmp_path / "state", identity)
+    store.save(AdaptiveState(234_567, 0.0512, 0.0277))  # what an earlier run had learnt
+    env = dict(os.environ, NOTIFY_SOCKET=sock_path)
+    proc = subprocess.Popen([sys.executable, "-m", "gpsguard", "run", "--config", str(config)],
+                            env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(sock, "READY=1")
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=5.0) == 0
+    finally:
+        proc.kill()
+    stderr = proc.stderr.read() if proc.stderr else ""
+    assert "adaptive state restored: n 234567" in stderr
+    # saved again at shutdown, from the restored state — not from the calibration's n0
+    assert store.load() == AdaptiveState(234_567, 0.0512, 0.0277)

@@ -25,6 +25,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("gpsguard_tools.commands.evaluate", "the paper's Table 2 protocol with baselines"),
     "defaults": ("gpsguard_tools.commands.defaults", "regenerate the bundled model and calibration"),
     "fixture": ("gpsguard_tools.commands.fixture", "derive the real-capture test fixture from comma2k19"),
+    "bench": ("gpsguard_tools.commands.bench", "measure throughput, latency, CPU, memory and training time"),
 }
 
 EX_USAGE = 64

@@ -83,6 +83,12 @@ class AdaptiveDbscan:
         self.mu += delta / self.n
         self._m2 += delta * (x - self.mu)
 
+    def restore(self, n: int, mu: float, sigma: float) -> None:
+        """Continue from a saved (n, μ, σ), e.g. after a restart."""
+        self.n = n
+        self.mu = mu
+        self._m2 = sigma * sigma * max(n - 1, 0)
+
     def state(self) -> tuple[int, float, float]:
         return self.n, self.mu, self.sigma
 

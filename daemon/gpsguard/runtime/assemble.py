@@ -15,7 +15,7 @@ from gpsguard.config import Config, load_dbc, load_detector
 from gpsguard.core.detector import Detector
 from gpsguard.core.monitor import GPSGUARD, PAPER, Monitor
 from gpsguard.core.predictor import MlpPredictor
-from gpsguard.faultlog import new_event_id
+from gpsguard.faultlog import file_identity, new_event_id
 from gpsguard.frames import FrameCodec
 from gpsguard.runtime.can_input import CanDecoder, SignalSpec
 from gpsguard.runtime.clock import Clock
@@ -23,6 +23,7 @@ from gpsguard.runtime.notify import SystemdNotifier
 from gpsguard.runtime.pipeline import LivePipeline
 from gpsguard.runtime.recorder import FaultRecorder
 from gpsguard.runtime.service import Daemon, Schedule, SerialPort
+from gpsguard.runtime.state import StateStore
 
 
 def input_decoder(config: Config) -> CanDecoder:
@@ -59,9 +60,13 @@ def build_daemon(config: Config, bus: can.BusABC, serial: SerialPort, clock: Clo
     watchdog_s = int(watchdog_usec) / 1e6 / 2.0 if watchdog_usec else None
     schedule = Schedule(alert_period_s=1.0 / config.output.alert_rate_hz,
                         watchdog_period_s=watchdog_s)
+    store = StateStore(config.state.dir, {"model_identity": model.identity,
+                                          "calibration_sha256":
+                                          file_identity(calibration_path)["sha256"],
+                                          "mode": config.detector.mode})
     return Daemon(bus, serial, pipeline, decoder, codec, recorder, clock,
                   SystemdNotifier(notify_socket), config.gps.stale_after_s, schedule,
-                  lambda: new_event_id(clock.wall()))
+                  lambda: new_event_id(clock.wall()), store)
 
 
 def systemd_environment() -> tuple[str | None, str | None]:

@@ -29,6 +29,7 @@ from gpsguard.runtime.clock import Clock
 from gpsguard.runtime.events import Event, StateTracker
 from gpsguard.runtime.notify import SystemdNotifier
 from gpsguard.runtime.pipeline import EpochResult, LivePipeline, PlacedEpoch
+from gpsguard.runtime.state import AdaptiveState, StateStore
 from gpsguard.runtime.timebase import OffsetTracker
 
 log = logging.getLogger("gpsguard")
@@ -78,6 +79,8 @@ class Schedule:
     alert_period_s: float = 0.1
     watchdog_period_s: float | None = None
     nmea_flush_s: float = 0.05
+    state_period_s: float = 60.0
+    """How often the adaptive state is saved (a restart loses at most this much learning)."""
 
 
 class Daemon:
@@ -86,7 +89,7 @@ class Daemon:
     def __init__(self, bus: can.BusABC, serial: SerialPort, pipeline: LivePipeline,
                  decoder: CanDecoder, codec: FrameCodec, recorder: Recorder, clock: Clock,
                  notifier: SystemdNotifier, gps_stale_s: float, schedule: Schedule,
-                 event_ids: Callable[[], str]) -> None:
+                 event_ids: Callable[[], str], state_store: StateStore | None = None) -> None:
         self.bus = bus
         self.serial = serial
         self.pipeline = pipeline
@@ -97,6 +100,7 @@ class Daemon:
         self.notifier = notifier
         self.schedule = schedule
         self.event_ids = event_ids
+        self.state_store = state_store
         self.nmea = NmeaReader()
         self.states = StateTracker(gps_stale_s)
         self.counters = Counters()
@@ -145,10 +149,12 @@ class Daemon:
         serial_thread = threading.Thread(target=self._read_serial, name="gps-serial", daemon=True)
         serial_thread.start()
         self._threads.append(serial_thread)
+        self._restore_state()
         self.notifier.notify("READY=1")
         log.info("gpsguard running")
         now = self.clock.monotonic()
-        deadlines = {"status": now, "alert": now, "flush": now, "watchdog": now}
+        deadlines = {"status": now, "alert": now, "flush": now, "watchdog": now,
+                     "state": now + self.schedule.state_period_s}
         try:
             while not self._stop.is_set():
                 now = self.clock.monotonic()
@@ -162,6 +168,7 @@ class Daemon:
         finally:
             self.notifier.notify("STOPPING=1")
             self._notifier.stop()
+            self._save_state()
             self.recorder.close()
         return 0
 
@@ -254,12 +261,27 @@ class Daemon:
             self.states.tick(now)
             self._send(self._status())
             deadlines["status"] = _next(deadlines["status"], s.status_period_s, now, self.counters)
+        if now >= deadlines["state"]:
+            self._save_state()
+            deadlines["state"] = _next(deadlines["state"], s.state_period_s, now, self.counters)
         if s.watchdog_period_s is not None and now >= deadlines["watchdog"]:
             self.notifier.notify("WATCHDOG=1")
             deadlines["watchdog"] = _next(deadlines["watchdog"], s.watchdog_period_s, now,
                                           self.counters)
         elif s.watchdog_period_s is None:
             deadlines["watchdog"] = now + 3600.0
+
+    def _restore_state(self) -> None:
+        saved = self.state_store.load() if self.state_store is not None else None
+        if saved is not None:
+            self.pipeline.monitor.detector.dbscan.restore(saved.n, saved.mu_m, saved.sigma_m)
+            log.info("adaptive state restored: n %d, mu %.4f m, sigma %.4f m", saved.n,
+                     saved.mu_m, saved.sigma_m)
+
+    def _save_state(self) -> None:
+        if self.state_store is not None:
+            n, mu, sigma = self.pipeline.monitor.detector.dbscan.state()
+            self.state_store.save(AdaptiveState(n, mu, sigma))
 
     def _alert(self, verdict: Verdict, active: bool) -> can.Message:
         attack = self.states.event.attack if self.states.event is not None else verdict.attack
