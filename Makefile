@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= runs
 
-.PHONY: install demo test test-vcan lint evaluate table2 table2-consumer defaults clean
+.PHONY: install demo test test-vcan lint evaluate table2 table2-consumer defaults bench clean
 
 install: $(STAMP)
 
@@ -52,6 +52,13 @@ table2-consumer: install
 	$(BIN)/gpsguard evaluate $(OUT)/table2-consumer/sessions --repeats 5 --seed 0 \
 		--calibration daemon/gpsguard/data/calibration-consumer.json \
 		--report-dir $(OUT)/table2-consumer/report
+
+# The performance figures of docs/benchmarks.md, measured in one run (about 15 minutes;
+# BENCH_ARGS=--quick for a quick look, BENCH_ARGS="--only core,latency" for some parts).
+bench: install
+	mkdir -p $(OUT)/bench
+	$(BIN)/gpsguard bench --json $(OUT)/bench/bench.json --details $(OUT)/bench/details.json \
+		$(BENCH_ARGS)
 
 # Regenerate the bundled model and calibrations (seeds in tools/gpsguard_tools/commands/defaults.py).
 defaults: install

@@ -21,7 +21,7 @@ from gpsguard.artifacts import bundled_path, load_calibration, load_model
 from gpsguard.core.align import GRID_DT_S, GRID_HZ, WINDOW_SAMPLES, interpolate_on_grid
 from gpsguard.core.detector import Calibration, Detector
 from gpsguard.core.monitor import GPSGUARD, GpsFix, Monitor
-from gpsguard.core.motion import EpochMotion, MotionFrontEnd
+from gpsguard.core.motion import MotionFrontEnd
 from gpsguard.core.predictor import MlpPredictor
 from gpsguard_tools.drive import Drive
 from gpsguard_tools.prepare import EPOCH_S, KMH_TO_MPS, MAX_SENSOR_GAP_S, epoch_fixes, prepare_drive
@@ -154,25 +154,28 @@ def time_loops(inputs: StreamInputs, loops: dict[str, PredictBody], calibration:
 
 def stage_costs(inputs: StreamInputs, mlp: MlpPredictor, torch_mlp: TorchWindowPredictor,
                 calibration: Calibration) -> dict[str, float]:
-    """µs per epoch of each stage run on its own: where the loop's time goes."""
-    k_valid = np.flatnonzero(inputs.valid)
+    """µs per epoch of each stage, timed inside one loop: where the loop's time goes.
+
+    Both predictors run on every window; the monitor gets the numpy prediction.
+    """
+    clock = time.perf_counter
     front_end = MotionFrontEnd()
-    start = time.perf_counter()
-    motions: list[EpochMotion] = [front_end.process(inputs.speed_mps[k], inputs.yaw_rate_rps[k])
-                                  for k in k_valid]
-    costs = {"front_end_us": time.perf_counter() - start}
-    bodies: list[NDArray[np.float64]] = []
-    for name, predict in (("mlp_torch_us", torch_mlp.predict_body),
-                          ("mlp_numpy_us", mlp.predict_body)):
-        start = time.perf_counter()
-        bodies = [predict(m.features) for m in motions]
-        costs[name] = time.perf_counter() - start
     monitor = Monitor(Detector(calibration), config=GPSGUARD)
-    start = time.perf_counter()
-    for k, motion, body in zip(k_valid, motions, bodies, strict=True):
+    totals = np.zeros(4)
+    k_valid = np.flatnonzero(inputs.valid)
+    for k in k_valid:
+        t0 = clock()
+        motion = front_end.process(inputs.speed_mps[k], inputs.yaw_rate_rps[k])
+        t1 = clock()
+        torch_mlp.predict_body(motion.features)
+        t2 = clock()
+        body = mlp.predict_body(motion.features)
+        t3 = clock()
         monitor.update(motion, body, inputs.fixes[k])
-    costs["monitor_us"] = time.perf_counter() - start
-    return {name: 1e6 * seconds / max(1, k_valid.size) for name, seconds in costs.items()}
+        totals += (t1 - t0, t2 - t1, t3 - t2, clock() - t3)
+    per_epoch = 1e6 * totals / max(1, k_valid.size)
+    return dict(zip(("front_end_us", "mlp_torch_us", "mlp_numpy_us", "monitor_us"),
+                    (float(x) for x in per_epoch), strict=True))
 
 
 def torch_agreement_m(inputs: StreamInputs, mlp: MlpPredictor,

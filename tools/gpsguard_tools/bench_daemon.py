@@ -19,22 +19,19 @@ afterwards; the daemon's code knows nothing of it), all on the daemon's own cloc
 
 CPU is the daemon's own threads (main loop, serial reader, its bus Notifier) read from their
 per-thread CPU clocks; the replayer and the listener are reported beside them, not in them.
+Memory: the process's RSS (daemon and replayer together, an upper bound) and, in a run of
+its own under tracemalloc, the live allocations made by the daemon's code alone.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import resource
-import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-import tty
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -43,9 +40,14 @@ from typing import Any
 
 import numpy as np
 
+from gpsguard_tools.bench_proc import memory_mb
+
 WARMUP_S = 5.0
 """Skipped at the start: the NMEA reader learns the sentence set, the clock trackers settle."""
 HEAVY = ("torch", "matplotlib")
+HEAP_SETTLE_S = 15.0
+"""Where the heap run starts: by then the freeze-frame buffer (10 s + 2 s lag in the demo's
+config) is full, so what still grows is growth."""
 
 
 @dataclass
@@ -61,6 +63,7 @@ class _Probe:
     sent: list[tuple[int, float]] = field(default_factory=list)
     daemon: Any = None
     loop_thread: threading.Thread | None = None
+    rss_mb_at_run: float = 0.0
 
 
 def _key(utc_time_s: float) -> int:
@@ -74,8 +77,9 @@ def _nmea_key(data: bytes) -> int:
 
 
 @contextmanager
-def _instrumented(probe: _Probe) -> Iterator[None]:
-    """Wrap the Daemon's methods in this process to stamp every epoch; restored on exit."""
+def _instrumented(probe: _Probe, stamp_epochs: bool = True) -> Iterator[None]:
+    """Wrap the Daemon's methods in this process (restored on exit): ``run`` to find the
+    daemon and its thread, and with ``stamp_epochs`` the rest, to stamp every epoch."""
     from gpsguard.runtime.service import Daemon
 
     names = ("run", "_on_epoch", "_process", "_on_verdict", "_send")
@@ -83,6 +87,7 @@ def _instrumented(probe: _Probe) -> Iterator[None]:
 
     def run(self: Any) -> int:
         probe.daemon, probe.loop_thread = self, threading.current_thread()
+        probe.rss_mb_at_run = memory_mb()["VmRSS"]
         return int(original["run"](self))
 
     def on_epoch(self: Any, epoch: Any) -> None:
@@ -107,7 +112,7 @@ def _instrumented(probe: _Probe) -> Iterator[None]:
         original["_send"](self, msg)
 
     wrapped = {"run": run, "_on_epoch": on_epoch, "_process": process,
-               "_on_verdict": on_verdict, "_send": send}
+               "_on_verdict": on_verdict, "_send": send} if stamp_epochs else {"run": run}
     for name, method in wrapped.items():
         setattr(Daemon, name, method)
     try:
@@ -213,22 +218,12 @@ def _thread_cpu_s(threads: list[threading.Thread]) -> dict[str, float]:
     return out
 
 
-def _rss_mb() -> dict[str, float]:
-    status = Path("/proc/self/status").read_text()
-    values = {}
-    for line in status.splitlines():
-        key, _, rest = line.partition(":")
-        if key in ("VmRSS", "VmHWM"):
-            values[key] = int(rest.split()[0]) / 1024.0
-    return values
-
-
 def _steady_child(seconds: float, seed: int, out: Path) -> dict[str, Any]:
     from gpsguard_tools.demo import run_scenario
     from gpsguard_tools.synth import synthesize_drive
 
     drive = synthesize_drive(seed, (WARMUP_S + seconds + 3.0) / 60.0)
-    before_run = _rss_mb()
+    before_run = memory_mb()
     probe = _Probe()
     marks: dict[str, dict[str, float]] = {}
     thread_cpu: dict[str, dict[str, float]] = {}
@@ -242,7 +237,7 @@ def _steady_child(seconds: float, seed: int, out: Path) -> dict[str, Any]:
     def mark(name: str) -> None:
         threads = _thread_cpu_s(daemon_threads())
         marks[name] = {"wall_s": time.monotonic(), "daemon_cpu_s": sum(threads.values()),
-                       "process_cpu_s": time.process_time(), **_rss_mb()}
+                       "process_cpu_s": time.process_time(), **memory_mb()}
         thread_cpu[name] = threads
 
     def sample(t_rel_s: float, data: bytes) -> bytes:
@@ -251,10 +246,10 @@ def _steady_child(seconds: float, seed: int, out: Path) -> dict[str, Any]:
         elif t_rel_s >= WARMUP_S + seconds and "end" not in marks:
             mark("end")
         if not rss or t_rel_s - rss[-1][0] >= 1.0:
-            rss.append((t_rel_s, _rss_mb()["VmRSS"]))
+            rss.append((t_rel_s, memory_mb()["VmRSS"]))
         return data
 
-    with _instrumented(probe):
+    with _instrumented(probe, stamp_epochs=False):
         result = run_scenario(out, 1.0, drive, [], sample, announce=False)
     start, end = marks["start"], marks["end"]
     wall = end["wall_s"] - start["wall_s"]
@@ -266,20 +261,66 @@ def _steady_child(seconds: float, seed: int, out: Path) -> dict[str, Any]:
         "daemon_thread_cpu_percent": {
             name: 100.0 * (cpu - thread_cpu["start"].get(name, 0.0)) / wall
             for name, cpu in thread_cpu["end"].items()},
-        "rss_mb_before_run": before_run["VmRSS"], "rss_mb_at_start": start["VmRSS"],
+        "rss_mb_before_run": before_run["VmRSS"], "rss_mb_at_daemon_run": probe.rss_mb_at_run,
+        "rss_mb_at_start": start["VmRSS"],
+        "rss_growth_mb": max(mb for _, mb in rss) - probe.rss_mb_at_run,
         "rss_mb_at_end": end["VmRSS"], "rss_mb_max_steady": max(steady),
-        "peak_rss_mb": _rss_mb()["VmHWM"],
+        "peak_rss_mb": memory_mb()["VmHWM"],
         "rss_mb_per_s": [(round(t, 1), round(mb, 2)) for t, mb in rss],
         "heavy_modules": sorted(m for m in sys.modules if m.split(".")[0] in HEAVY),
         "false_alarms": result.false_alarms,
     }
 
 
+def _heap_child(seconds: float, seed: int, out: Path) -> dict[str, Any]:
+    """Growth of what the daemon's code allocated and still holds (tracemalloc).
+
+    Allocations count by where they were made: a line of the ``gpsguard`` package. One frame
+    of traceback only, so that the replay keeps real time under tracing.
+    """
+    import tracemalloc
+
+    from gpsguard_tools.demo import run_scenario
+    from gpsguard_tools.synth import synthesize_drive
+
+    drive = synthesize_drive(seed, (HEAP_SETTLE_S + seconds + 3.0) / 60.0)
+    # frames.py left out: the harness builds the replayed frames and decodes the listener's
+    # with the same codec, and the daemon keeps none of the frames it sends
+    own = [tracemalloc.Filter(True, "*/gpsguard/*"),
+           tracemalloc.Filter(False, "*/gpsguard/frames.py")]
+    snapshots: dict[str, tuple[float, Any, float]] = {}
+
+    def sample(t_rel_s: float, data: bytes) -> bytes:
+        for name, at in (("start", HEAP_SETTLE_S), ("end", HEAP_SETTLE_S + seconds)):
+            if t_rel_s >= at and name not in snapshots:
+                snapshots[name] = (t_rel_s, tracemalloc.take_snapshot().filter_traces(own),
+                                   memory_mb()["VmRSS"])
+                break
+        return data
+
+    tracemalloc.start(1)
+    try:
+        run_scenario(out, 1.0, drive, [], sample, announce=False)
+    finally:
+        tracemalloc.stop()
+    (t0, first, rss0), (t1, last, rss1) = snapshots["start"], snapshots["end"]
+
+    def kib(snapshot: Any) -> float:
+        return sum(st.size for st in snapshot.statistics("filename")) / 1024.0
+
+    growth = last.compare_to(first, "lineno")[:3]
+    return {"seconds": t1 - t0, "daemon_heap_kib_at_start": kib(first),
+            "daemon_heap_kib_at_end": kib(last),
+            "daemon_heap_growth_kib_per_min": 60.0 * (kib(last) - kib(first)) / (t1 - t0),
+            "largest_growth": [{"where": str(st.traceback[0]), "kib": st.size_diff / 1024.0}
+                               for st in growth],
+            "rss_mb_at_start": rss0, "rss_mb_at_end": rss1}
+
+
 def _child(kind: str, value: float, seed: int) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix=f"gpsguard-bench-{kind}-") as tmp:
-        if kind == "latency":
-            return _latency_child(value, seed, Path(tmp))
-        return _steady_child(value, seed, Path(tmp))
+        run = {"latency": _latency_child, "steady": _steady_child, "heap": _heap_child}[kind]
+        return run(value, seed, Path(tmp))
 
 
 def _run_child(kind: str, value: float, seed: int) -> dict[str, Any]:
@@ -301,87 +342,20 @@ def steady_state(seconds: float, seed: int = 8) -> dict[str, Any]:
     return _run_child("steady", seconds, seed)
 
 
-def _wait4_maxrss_mb(command: list[str], **popen: Any) -> tuple[int, float]:
-    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, **popen)
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, usage.ru_maxrss / 1024.0
-
-
-def import_baselines() -> dict[str, float]:
-    """Peak RSS of a bare interpreter and of one that imported what the daemon imports."""
-    runtime = ("import numpy, can, cantools, serial, pynmea2, can.interfaces.virtual; "
-               "import gpsguard.runtime.assemble, gpsguard.runtime.service, gpsguard.commands.run")
-    out = {}
-    for name, code in (("interpreter_mb", "pass"), ("numpy_mb", "import numpy"),
-                       ("runtime_imports_mb", runtime)):
-        code_ok, mb = _wait4_maxrss_mb([sys.executable, "-c", code])
-        if code_ok != 0:
-            raise RuntimeError(f"baseline {name} failed")
-        out[name] = mb
-    return out
-
-
-def _proc_cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def _proc_rss_mb(pid: int) -> dict[str, float]:
-    values = {}
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        key, _, rest = line.partition(":")
-        if key in ("VmRSS", "VmHWM"):
-            values[key] = int(rest.split()[0]) / 1024.0
-    return values
-
-
-def idle_service(idle_s: float = 10.0) -> dict[str, Any]:
-    """``gpsguard run`` as deployed (a process of its own), ready but with no input."""
-    from gpsguard_tools.demo import demo_config_text
-
-    with tempfile.TemporaryDirectory(prefix="gpsguard-bench-run-") as tmp:
-        work = Path(tmp)
-        master, slave = os.openpty()
-        tty.setraw(slave)
-        config = work / "gpsguard.toml"
-        config.write_text(demo_config_text(work, f"bench-{os.getpid()}", os.ttyname(slave)))
-        sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        sock.bind(str(work / "notify.sock"))
-        sock.settimeout(60.0)
-        env = dict(os.environ, NOTIFY_SOCKET=str(work / "notify.sock"))
-        proc = subprocess.Popen([sys.executable, "-m", "gpsguard", "run", "--config", str(config)],
-                                env=env, stderr=subprocess.PIPE)
-        try:
-            while b"READY=1" not in sock.recv(4096):
-                pass
-            maps = Path(f"/proc/{proc.pid}/maps").read_text()
-            cpu0, t0 = _proc_cpu_s(proc.pid), time.monotonic()
-            time.sleep(idle_s)  # the measured interval itself
-            cpu1, t1 = _proc_cpu_s(proc.pid), time.monotonic()
-            rss = _proc_rss_mb(proc.pid)
-            proc.send_signal(signal.SIGTERM)
-            code = proc.wait(timeout=10.0)
-        finally:
-            proc.kill()
-            sock.close()
-            os.close(master)
-            os.close(slave)
-    return {"rss_mb": rss["VmRSS"], "peak_rss_mb": rss["VmHWM"],
-            "idle_cpu_percent": 100.0 * (cpu1 - cpu0) / (t1 - t0), "idle_s": t1 - t0,
-            "exit_code": code,
-            "heavy_libraries_mapped": sorted({h for h in HEAVY if f"/{h}/" in maps})}
+def heap_growth(seconds: float, seed: int = 8) -> dict[str, Any]:
+    """How much the daemon's own live allocations grow over ``seconds`` of steady input."""
+    return _run_child("heap", seconds, seed)
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Child entry: ``latency MINUTES SEED`` or ``steady SECONDS SEED``; JSON on stdout."""
+    """Child entry: ``latency MINUTES SEED``, ``steady|heap SECONDS SEED``; JSON on stdout."""
     parser = argparse.ArgumentParser(prog="python -m gpsguard_tools.bench_daemon")
-    parser.add_argument("kind", choices=("latency", "steady"))
+    parser.add_argument("kind", choices=("latency", "steady", "heap"))
     parser.add_argument("value", type=float)
     parser.add_argument("seed", type=int)
     args = parser.parse_args(argv)
     result = _child(args.kind, args.value, args.seed)
-    result["child_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    result["child_peak_rss_mb"] = memory_mb()["VmHWM"]
     print(json.dumps(result))
     return 0
 

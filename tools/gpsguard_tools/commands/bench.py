@@ -1,0 +1,132 @@
+"""gpsguard bench: throughput, latency, CPU, memory and training time, measured in one run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from gpsguard_tools.bench import (
+    HEADLINE_KEYS,
+    PARTS,
+    BenchPlan,
+    headline,
+    run_bench,
+    stderr_progress,
+    verdict,
+)
+
+
+def _parts(text: str) -> tuple[str, ...]:
+    chosen = tuple(p.strip() for p in text.split(",") if p.strip())
+    unknown = [p for p in chosen if p not in PARTS]
+    if unknown or not chosen:
+        raise argparse.ArgumentTypeError(f"unknown part(s) {', '.join(unknown) or '(none)'}; "
+                                         f"known: {', '.join(PARTS)}")
+    return chosen
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", type=Path, default=None,
+                        help="write the headline figures (and the machine) as JSON")
+    parser.add_argument("--details", type=Path, default=None,
+                        help="write every measured figure as JSON")
+    parser.add_argument("--quick", action="store_true",
+                        help="small sizes (a couple of minutes in all); not for reporting")
+    parser.add_argument("--only", type=_parts, default=PARTS, metavar="PART[,PART...]",
+                        help=f"measure only these parts ({', '.join(PARTS)}; default all)")
+
+
+def run(args: argparse.Namespace) -> int:
+    results = run_bench(BenchPlan(tuple(args.only), bool(args.quick)), stderr_progress())
+    figures = headline(results)
+    print(summary(results, figures))
+    if args.json:
+        args.json.write_text(json.dumps(figures, indent=2) + "\n")
+    if args.details:
+        args.details.write_text(json.dumps(results, indent=2) + "\n")
+    return 0
+
+
+def summary(results: dict[str, Any], figures: dict[str, Any]) -> str:
+    """The headline figures with their targets, then each part's supporting figures."""
+    lines = [f"gpsguard bench{' --quick' if results['quick'] else ''} on {results['machine']}", ""]
+    for key in HEADLINE_KEYS:
+        value = figures[key]
+        shown = "not measured" if value is None else f"{value:,.2f}"
+        lines.append(f"  {key:<22} {shown:>14}   {verdict(key, value)}")
+    for part in ("core", "scaling", "evaluate", "latency", "daemon", "train"):
+        if part in results:
+            lines += ["", *_DETAILS[part](results[part])]
+    lines.append(f"\n(bench took {results['bench_seconds']:.0f} s)")
+    return "\n".join(lines)
+
+
+def _core(r: dict[str, Any]) -> list[str]:
+    s = r["stages_us_per_epoch"]
+    return [f"core ({r['input_s'] / 60:.0f} min drive, best of {r['rounds']}): numpy "
+            f"{r['numpy']['epoch_us']:.1f} µs/epoch = {r['numpy']['samples_per_s']:,.0f} "
+            f"samples/s; torch per window {r['torch']['epoch_us']:.1f} µs/epoch; loop ratio "
+            f"{r['ratio']:.2f}, predictor alone {r['predictor_ratio']:.2f}",
+            f"  stages (µs/epoch): front end {s['front_end_us']:.1f}, MLP numpy "
+            f"{s['mlp_numpy_us']:.1f} / torch {s['mlp_torch_us']:.1f}, monitor {s['monitor_us']:.1f}"]
+
+
+def _scaling(r: dict[str, Any]) -> list[str]:
+    points = ", ".join(f"{p['minutes']:.0f} min {p['epoch_us']:.1f} µs" for p in r["points"])
+    return [f"scaling (µs/epoch): {points}; spread {r['per_epoch_spread']:.2f}"]
+
+
+def _evaluate(r: dict[str, Any]) -> list[str]:
+    return [f"evaluate ({r['sessions']} × {r['minutes']:g} min, {r['repeats']} repeats, "
+            f"{r['jobs']} jobs): {r['wall_seconds']:.1f} s wall ({r['protocol_seconds']:.1f} s "
+            f"protocol), {r['epochs']:,} epochs, {r['epochs_per_second_per_core']:,.0f} "
+            f"epochs/s/core, peak RSS {r['peak_rss_mb']:.0f} MB"]
+
+
+def _ms(d: dict[str, Any]) -> str:
+    if not d["n"]:
+        return "n/a"
+    return f"p50 {d['p50_ms']:.2f} / p99 {d['p99_ms']:.2f} / max {d['max_ms']:.2f} ms"
+
+
+def _latency(r: dict[str, Any]) -> list[str]:
+    legs = r["legs"]
+    frames = ", ".join(f"{f['kind']} {f['write_to_frame_ms']:.2f} ms" for f in r["alert_frames"])
+    return [f"latency ({r['verdicts']} epochs): NMEA written → verdict {_ms(r['write_to_verdict'])}",
+            f"  of which NMEA in {_ms(legs['nmea_in'])}; waiting for CAN {_ms(legs['can_wait'])}; "
+            f"compute {_ms(legs['compute'])}",
+            f"  without the CAN wait {_ms(r['write_to_verdict_less_can_wait'])}; "
+            f"bus send → received {_ms(r['bus'])}",
+            f"  onset/clear ALERT frames, NMEA written → received: {frames or 'none'}"]
+
+
+def _daemon(r: dict[str, Any]) -> list[str]:
+    s, svc, b, h = r["steady"], r["service"], r["baselines"], r["heap"]
+    threads = ", ".join(f"{name.split(' for ')[0]} {pct:.2f} %"
+                        for name, pct in s["daemon_thread_cpu_percent"].items())
+    return [f"daemon steady state ({s['seconds']:.0f} s): CPU {s['daemon_cpu_percent']:.2f} % of a "
+            f"core ({threads}); whole process with the replayer {s['process_cpu_percent']:.2f} %",
+            f"  RSS (daemon + replayer) {s['rss_mb_at_start']:.1f} → {s['rss_mb_at_end']:.1f} MB, "
+            f"peak {s['peak_rss_mb']:.1f} MB, +{s['rss_growth_mb']:.1f} MB since the daemon started; "
+            f"torch/matplotlib loaded: {s['heavy_modules'] or 'no'}",
+            f"  gpsguard run, idle: RSS {svc['rss_mb']:.1f} MB, CPU {svc['idle_cpu_percent']:.2f} %; "
+            f"under load ≈ {svc['peak_rss_mb']:.1f} + {s['rss_growth_mb']:.1f} = "
+            f"{r['rss_estimate_mb']:.1f} MB",
+            f"  daemon's own live allocations (tracemalloc): {h['daemon_heap_kib_at_start']:.0f} → "
+            f"{h['daemon_heap_kib_at_end']:.0f} KiB, {h['daemon_heap_growth_kib_per_min']:+.1f} KiB/min",
+            f"  baselines: "
+            f"interpreter {b['interpreter_mb']:.1f} MB, + numpy {b['numpy_mb']:.1f} MB, "
+            f"+ runtime imports {b['runtime_imports_mb']:.1f} MB"]
+
+
+def _train(r: dict[str, Any]) -> list[str]:
+    return [f"training ({r['epochs']} epochs, batch {r['batch_size']}, {r['train_windows']:,} "
+            f"windows): {r['train_seconds']:.1f} s, {r['samples_per_s']:,.0f} samples/s; naive "
+            f"DataLoader loop {r['naive_seconds_per_epoch']:.2f} s/epoch ({r['naive_epochs_timed']} "
+            f"timed) → {r['naive_seconds_extrapolated']:.0f} s extrapolated, {r['speedup']:.1f}× slower"]
+
+
+_DETAILS = {"core": _core, "scaling": _scaling, "evaluate": _evaluate, "latency": _latency,
+            "daemon": _daemon, "train": _train}
