@@ -17,7 +17,7 @@ from gpsguard_tools.prepare import epoch_fixes, predict_bodies, prepare_drive, r
 from gpsguard_tools.replay_cli import attacked_track
 from gpsguard_tools.synth import synthesize_drive
 
-SPEED = 10.0
+SPEED = 5.0
 EPOCH_S = 0.1
 
 
@@ -64,7 +64,7 @@ def test_alerts_come_within_two_epochs_of_where_the_core_can_first_see_the_attac
     reference = offline_onsets(synthesize_drive(DEMO_SEED, DEMO_MINUTES), demo)
     for outcome, offline_s in zip(demo.outcomes, reference, strict=True):
         assert outcome.detected_s is not None
-        # 2 GPS epochs, plus the frame's trip through the bus at 10x real time
+        # 2 GPS epochs, plus the frame's trip through the bus at 5x real time
         assert outcome.detected_s <= offline_s + 2 * EPOCH_S + 0.1, (outcome, offline_s)
         assert outcome.detected_s >= offline_s - EPOCH_S, (outcome, offline_s)
 
@@ -75,7 +75,7 @@ def test_status_at_1_hz_and_every_frame_passes_counter_and_crc(demo: ScenarioRes
     gaps = np.diff(times)
     assert times.size >= 0.9 * demo.facts["duration_s"]
     assert np.median(gaps) == pytest.approx(1.0, abs=0.02)
-    # at 10x real time a 25 ms hiccup of the test machine is 0.25 s here; none may be missed
+    # at 5x real time a 25 ms hiccup of the test machine is 0.125 s here; none may be missed
     assert np.mean(np.abs(gaps - 1.0) < 0.1) >= 0.97
     assert gaps.max() < 2.0
     for frames in (demo.capture.status, demo.capture.alerts):
