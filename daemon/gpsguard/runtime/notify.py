@@ -14,10 +14,8 @@ class SystemdNotifier:
         if socket_path:
             # an abstract socket is written with a leading '@'
             self._address = "\0" + socket_path[1:] if socket_path.startswith("@") else socket_path
-        self.sent: list[str] = []
 
     def notify(self, state: str) -> None:
-        self.sent.append(state)
         if self._address is None:
             return
         # systemd gone: nothing to tell

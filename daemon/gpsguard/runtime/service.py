@@ -106,7 +106,6 @@ class Daemon:
         self.counters = Counters()
         self.can_time = OffsetTracker()
         self.last_verdict: Verdict | None = None
-        self.sent: list[can.Message] = []
         self._waiting: deque[PlacedEpoch] = deque()
         self._can_failing = False
         self._queue: queue.Queue[tuple[str, Any, float]] = queue.Queue(QUEUE_LIMIT)
