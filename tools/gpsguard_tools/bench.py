@@ -114,11 +114,20 @@ def _evaluate(plan: BenchPlan, progress: Progress) -> dict[str, Any]:
     return bench_evaluate(sessions, minutes, repeats, progress)
 
 
+CONFIGURED_GPS_LATENCY_S = 0.02
+"""The second latency run's ``gps.latency_s``: above one CAN period plus its jitter (10 + 4 ms
+in the synthetic drives), so the CAN data for a fix is there when the fix arrives."""
+
+
 def _latency(plan: BenchPlan, progress: Progress) -> dict[str, Any]:
     from gpsguard_tools.bench_daemon import latency
 
     progress(f"latency: the daemon replaying {plan.latency_minutes:g} minutes in real time")
-    return latency(plan.latency_minutes)
+    result = latency(plan.latency_minutes)
+    progress(f"latency: again with gps.latency_s = {CONFIGURED_GPS_LATENCY_S:g}")
+    result["with_gps_latency"] = latency(plan.latency_minutes,
+                                         gps_latency_s=CONFIGURED_GPS_LATENCY_S)
+    return result
 
 
 def _daemon(plan: BenchPlan, progress: Progress) -> dict[str, Any]:

@@ -216,15 +216,42 @@ def bench_core(drive: Drive, rounds: int) -> dict[str, Any]:
     }
 
 
+def heap_growth_kib(inputs: StreamInputs, mlp: MlpPredictor, calibration: Calibration) -> float:
+    """Live Python/numpy memory (tracemalloc) after the whole drive less after its first tenth:
+    what the core keeps per epoch, times the epochs (0 when it keeps nothing)."""
+    import tracemalloc
+
+    front_end = MotionFrontEnd()
+    monitor = Monitor(Detector(calibration), config=GPSGUARD)
+    tenth = inputs.n_epochs // 10
+    tracemalloc.start(1)
+    first = tracemalloc.get_traced_memory()[0]
+    try:
+        for k in range(inputs.n_epochs):
+            if k == tenth:
+                first = tracemalloc.get_traced_memory()[0]
+            if not inputs.valid[k]:
+                monitor.sensors_lost()
+                continue
+            motion = front_end.process(inputs.speed_mps[k], inputs.yaw_rate_rps[k])
+            monitor.update(motion, mlp.predict_body(motion.features), inputs.fixes[k])
+        return (tracemalloc.get_traced_memory()[0] - first) / 1024.0
+    finally:
+        tracemalloc.stop()
+
+
 def bench_scaling(drives: list[Drive], rounds: int) -> dict[str, Any]:
-    """numpy loop cost per epoch for drives of different lengths: it must stay flat."""
+    """numpy loop cost per epoch for drives of different lengths: it must stay flat; and
+    the memory the core holds over the longest drive."""
     mlp = load_model(bundled_path("model.npz"))
     calibration = load_calibration(bundled_path("calibration.json"), mlp)
     points = []
+    inputs = None
     for drive in drives:
         inputs = stream_inputs(drive)
         timing = time_loops(inputs, {"numpy": mlp.predict_body}, calibration, rounds)["numpy"]
         points.append({"minutes": inputs.duration_s / 60.0, **timing.summary()})
     costs = [p["epoch_us"] for p in points]
     return {"points": points, "rounds": rounds,
-            "per_epoch_spread": max(costs) / min(costs) if costs else None}
+            "per_epoch_spread": max(costs) / min(costs) if costs else None,
+            "heap_growth_kib": heap_growth_kib(inputs, mlp, calibration) if inputs else None}

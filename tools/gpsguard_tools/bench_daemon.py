@@ -130,9 +130,11 @@ def _percentiles_ms(seconds: list[float]) -> dict[str, float | int | None]:
             "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max())}
 
 
-def _latency_child(minutes: float, seed: int, out: Path) -> dict[str, Any]:
-    from gpsguard_tools.demo import run_scenario
-    from gpsguard_tools.replay_cli import ReplayArgumentError, plan_attacks
+def _latency_child(minutes: float, seed: int, out: Path, gps_latency_s: float) -> dict[str, Any]:
+    from gpsguard.frames import FrameCodec
+    from gpsguard_tools.demo import demo_config_text, run_events
+    from gpsguard_tools.replay import drive_events
+    from gpsguard_tools.replay_cli import ReplayArgumentError, attacked_track, plan_attacks
     from gpsguard_tools.synth import synthesize_drive
 
     drive = synthesize_drive(seed, minutes)
@@ -148,8 +150,14 @@ def _latency_child(minutes: float, seed: int, out: Path) -> dict[str, Any]:
         probe.written[_nmea_key(data)] = t_rel_s
         return data
 
+    def config_text(channel: str, port: str, folder: Path) -> str:
+        text = demo_config_text(folder, channel, port)
+        return text.replace("[gps]\n", f"[gps]\nlatency_s = {gps_latency_s!r}\n", 1)
+
+    # demo.run_scenario, with the receiver's latency set in the daemon's config
+    events = list(drive_events(drive, attacked_track(drive, specs, 10.0), FrameCodec()))
     with _instrumented(probe):
-        result = run_scenario(out, 1.0, drive, specs, stamp, announce=False)
+        result = run_events(out, 1.0, config_text, events, specs, stamp, announce=False)
     start = result.start_s
     # after the last CAN frame an epoch can only time out waiting for it: the replay's end
     can_end_s = min(drive.speed_t_s[-1], drive.yaw_t_s[-1]) - start
@@ -163,7 +171,7 @@ def _latency_child(minutes: float, seed: int, out: Path) -> dict[str, Any]:
     alarm = [k for k in keys if probe.alarm.get(k)]
     clean = [k for k in keys if not probe.alarm.get(k)]
     return {
-        "minutes": minutes, "seed": seed,
+        "minutes": minutes, "seed": seed, "gps_latency_s": gps_latency_s,
         "attack": f"small-bias, onset {specs[0].onset_s - start:.1f} s" if specs else None,
         "epochs_written": len(probe.written), "verdicts": len(keys),
         "gps_period_ms": 1e3 * float(np.median(np.diff(sorted(probe.written.values())))),
@@ -317,14 +325,17 @@ def _heap_child(seconds: float, seed: int, out: Path) -> dict[str, Any]:
             "rss_mb_at_start": rss0, "rss_mb_at_end": rss1}
 
 
-def _child(kind: str, value: float, seed: int) -> dict[str, Any]:
+def _child(kind: str, value: float, seed: int, gps_latency_s: float) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix=f"gpsguard-bench-{kind}-") as tmp:
-        run = {"latency": _latency_child, "steady": _steady_child, "heap": _heap_child}[kind]
+        if kind == "latency":
+            return _latency_child(value, seed, Path(tmp), gps_latency_s)
+        run = {"steady": _steady_child, "heap": _heap_child}[kind]
         return run(value, seed, Path(tmp))
 
 
-def _run_child(kind: str, value: float, seed: int) -> dict[str, Any]:
-    command = [sys.executable, "-m", "gpsguard_tools.bench_daemon", kind, str(value), str(seed)]
+def _run_child(kind: str, value: float, seed: int, gps_latency_s: float = 0.0) -> dict[str, Any]:
+    command = [sys.executable, "-m", "gpsguard_tools.bench_daemon", kind, str(value), str(seed),
+               "--gps-latency-s", str(gps_latency_s)]
     done = subprocess.run(command, capture_output=True, text=True, timeout=3600)
     if done.returncode != 0:
         raise RuntimeError(f"bench child {kind} failed ({done.returncode}):\n{done.stderr[-3000:]}")
@@ -332,9 +343,10 @@ def _run_child(kind: str, value: float, seed: int) -> dict[str, Any]:
     return result
 
 
-def latency(minutes: float, seed: int = 7) -> dict[str, Any]:
-    """Per-epoch latency over a ``minutes``-long real-time replay with one small-bias attack."""
-    return _run_child("latency", minutes, seed)
+def latency(minutes: float, seed: int = 7, gps_latency_s: float = 0.0) -> dict[str, Any]:
+    """Per-epoch latency over a ``minutes``-long real-time replay with one small-bias attack;
+    ``gps_latency_s`` is the daemon's ``gps.latency_s`` (the replayer's receiver has none)."""
+    return _run_child("latency", minutes, seed, gps_latency_s)
 
 
 def steady_state(seconds: float, seed: int = 8) -> dict[str, Any]:
@@ -348,13 +360,16 @@ def heap_growth(seconds: float, seed: int = 8) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Child entry: ``latency MINUTES SEED``, ``steady|heap SECONDS SEED``; JSON on stdout."""
+    """Child entry: ``latency MINUTES SEED [--gps-latency-s S]``, ``steady|heap SECONDS SEED``;
+    the result as one line of JSON on stdout."""
     parser = argparse.ArgumentParser(prog="python -m gpsguard_tools.bench_daemon")
     parser.add_argument("kind", choices=("latency", "steady", "heap"))
     parser.add_argument("value", type=float)
     parser.add_argument("seed", type=int)
+    parser.add_argument("--gps-latency-s", type=float, default=0.0,
+                        help="latency: the daemon's gps.latency_s")
     args = parser.parse_args(argv)
-    result = _child(args.kind, args.value, args.seed)
+    result = _child(args.kind, args.value, args.seed, args.gps_latency_s)
     result["child_peak_rss_mb"] = memory_mb()["VmHWM"]
     print(json.dumps(result))
     return 0

@@ -75,7 +75,9 @@ def _core(r: dict[str, Any]) -> list[str]:
 
 def _scaling(r: dict[str, Any]) -> list[str]:
     points = ", ".join(f"{p['minutes']:.0f} min {p['epoch_us']:.1f} µs" for p in r["points"])
-    return [f"scaling (µs/epoch): {points}; spread {r['per_epoch_spread']:.2f}"]
+    return [f"scaling (µs/epoch): {points}; spread {r['per_epoch_spread']:.2f}; memory held "
+            f"after {r['points'][-1]['minutes']:.0f} min less after the first tenth: "
+            f"{r['heap_growth_kib']:+.1f} KiB"]
 
 
 def _evaluate(r: dict[str, Any]) -> list[str]:
@@ -94,12 +96,18 @@ def _ms(d: dict[str, Any]) -> str:
 def _latency(r: dict[str, Any]) -> list[str]:
     legs = r["legs"]
     frames = ", ".join(f"{f['kind']} {f['write_to_frame_ms']:.2f} ms" for f in r["alert_frames"])
-    return [f"latency ({r['verdicts']} epochs): NMEA written → verdict {_ms(r['write_to_verdict'])}",
-            f"  of which NMEA in {_ms(legs['nmea_in'])}; waiting for CAN {_ms(legs['can_wait'])}; "
-            f"compute {_ms(legs['compute'])}",
-            f"  without the CAN wait {_ms(r['write_to_verdict_less_can_wait'])}; "
-            f"bus send → received {_ms(r['bus'])}",
-            f"  onset/clear ALERT frames, NMEA written → received: {frames or 'none'}"]
+    lines = [f"latency ({r['verdicts']} epochs): NMEA written → verdict {_ms(r['write_to_verdict'])}",
+             f"  of which NMEA in {_ms(legs['nmea_in'])}; waiting for CAN {_ms(legs['can_wait'])}; "
+             f"compute {_ms(legs['compute'])}",
+             f"  without the CAN wait {_ms(r['write_to_verdict_less_can_wait'])}; "
+             f"bus send → received {_ms(r['bus'])}",
+             f"  onset/clear ALERT frames, NMEA written → received: {frames or 'none'}"]
+    configured = r.get("with_gps_latency")
+    if configured:
+        lines.append(f"  with gps.latency_s = {configured['gps_latency_s']:g}: NMEA written → "
+                     f"verdict {_ms(configured['write_to_verdict'])}; waiting for CAN "
+                     f"{_ms(configured['legs']['can_wait'])}")
+    return lines
 
 
 def _daemon(r: dict[str, Any]) -> list[str]:
