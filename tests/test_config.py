@@ -193,6 +193,7 @@ def test_bad_enum_message_is_exactly_the_documented_one(tmp_path: Path) -> None:
     (MINIMAL + "[log]\nfreeze_frame_s = -1\n", "log.freeze_frame_s", "between 0 and 120"),
     (MINIMAL + '[log]\ndir = ""\n', "log.dir", "must not be empty"),
     (MINIMAL + "bitrate = 2000000\n", "can.bitrate", "between 5000 and 1000000"),
+    (MINIMAL + "hold_s = 0.5\n", "can.hold_s", "between 0 and 0.1, got 0.5"),
 ])
 def test_each_mistake_names_its_key(tmp_path: Path, text: str, key: str, reason: str) -> None:
     exc = error_for(tmp_path, text)

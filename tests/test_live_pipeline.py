@@ -71,3 +71,27 @@ def test_a_position_jump_at_1_hz_is_flagged() -> None:
     verdicts = drive_straight(1.0, step_m=3.0, step_at_s=40.0)
     flagged = [v for v in verdicts if v.anomalous]
     assert flagged and abs(flagged[0].t_s - 40.05) < 1.1
+
+
+def test_an_epoch_is_judged_at_once_when_the_newest_frames_are_within_the_hold() -> None:
+    """The window's last grid sample is 5 ms before the fix; frames up to ``can_hold_s``
+    older than that are enough, anything older makes the epoch wait for the next frame."""
+    p = pipeline()
+    p.can_hold_s = 0.02
+    for i in range(101):
+        p.on_speed(i * 0.01, 10.0)
+        p.on_yaw_rate(i * 0.01, 0.0)
+    newest = 1.0
+    ready = {}
+    for age_ms in (0, 10, 24, 26, 40):
+        t_fix = newest + age_ms / 1e3
+        placed = p.place(epoch(1_700_000_000.0 + t_fix, 37.4, -122.0, t_fix))
+        ready[age_ms] = p.can_ready(placed)
+        p.utc = type(p.utc)()  # every probe placed afresh, receive time = fix time
+    assert ready == {0: True, 10: True, 24: True, 26: False, 40: False}
+    p.can_hold_s = 0.0
+    placed = p.place(epoch(1_700_000_000.0 + 1.004, 37.4, -122.0, 1.004))
+    assert p.can_ready(placed)  # the last grid sample at 0.999 is covered by the frame at 1.0
+    p.utc = type(p.utc)()
+    placed = p.place(epoch(1_700_000_000.0 + 1.006, 37.4, -122.0, 1.006))
+    assert not p.can_ready(placed)

@@ -95,6 +95,8 @@ class CanConfig:
     dbc: Path
     speed: SpeedInput
     yaw_rate: YawRateInput
+    hold_s: float = 0.02
+    """How far past a signal's newest frame its value may be held to judge a GPS epoch at once."""
 
     def bus_kwargs(self) -> dict[str, Any]:
         """Keyword arguments for ``can.Bus``: only this config applies (``ignore_config``)."""
@@ -277,7 +279,8 @@ def _can(t: _Table) -> CanConfig:
         bitrate=None if bitrate is None else t.integer("bitrate", None, 5_000, 1_000_000),
         dbc=t.path("dbc", "", bundled=BUNDLED_DBC),
         speed=_speed(t.table("speed")),
-        yaw_rate=_yaw_rate(t.table("yaw_rate")))
+        yaw_rate=_yaw_rate(t.table("yaw_rate")),
+        hold_s=t.number("hold_s", 0.02, 0.0, 0.1))
     t.done()
     return cfg
 

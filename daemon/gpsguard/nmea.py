@@ -392,6 +392,11 @@ class NmeaReader:
         return self._learnt
 
     @property
+    def epoch_open(self) -> bool:
+        """An epoch has sentences but is not complete yet (``flush`` may complete it)."""
+        return self._pending is not None
+
+    @property
     def buffered_bytes(self) -> int:
         """Bytes held for a sentence not yet ended; never more than ``max_line_chars``."""
         return len(self._line)

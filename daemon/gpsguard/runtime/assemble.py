@@ -54,7 +54,8 @@ def build_daemon(config: Config, bus: can.BusABC, serial: SerialPort, clock: Clo
     decoder = input_decoder(config)
     model, monitor, calibration_path = detector_parts(config)
     pipeline = LivePipeline(monitor, model, config.can.speed.stale_after_s,
-                            config.can.yaw_rate.stale_after_s, config.gps.latency_s)
+                            config.can.yaw_rate.stale_after_s, config.gps.latency_s,
+                            config.can.hold_s)
     codec = FrameCodec(None, config.output.alert_id, config.output.status_id)
     recorder = FaultRecorder(config, model.identity, calibration_path, monitor, clock.wall)
     watchdog_s = int(watchdog_usec) / 1e6 / 2.0 if watchdog_usec else None

@@ -27,6 +27,11 @@ from gpsguard.runtime.timebase import UtcTracker
 
 STEP_S = WINDOW_SAMPLES * GRID_DT_S
 DECIMATE_TOLERANCE_S = 0.005
+LAST_SAMPLE_BEFORE_FIX_S = 0.5 * GRID_DT_S
+"""The last grid sample of an epoch's window sits at the middle of its last 10 ms slot."""
+CAN_HOLD_S = 0.02
+"""Default ``can.hold_s``: how far past a signal's newest frame its value may be held so an
+epoch is judged when it arrives, rather than after the next frame (one 50 Hz period)."""
 MAX_STEPS = 30
 """More than 3 s since the previous epoch: the GPS was lost; start again from this fix."""
 
@@ -55,13 +60,15 @@ class LivePipeline:
     """Owns the CAN buffers, the UTC mapping and the monitor; fed by the daemon's edge."""
 
     def __init__(self, monitor: Monitor, predictor: Predictor, speed_stale_s: float,
-                 yaw_stale_s: float, gps_latency_s: float = 0.0) -> None:
+                 yaw_stale_s: float, gps_latency_s: float = 0.0,
+                 can_hold_s: float = CAN_HOLD_S) -> None:
         self.monitor = monitor
         self.predictor = predictor
         self.front_end = MotionFrontEnd()
         self.speed = SignalBuffer(speed_stale_s)
         self.yaw_rate = SignalBuffer(yaw_stale_s)
         self.gps_latency_s = gps_latency_s
+        self.can_hold_s = can_hold_s
         self.utc = UtcTracker()
         self.frame: LocalFrame | None = None
         self._last_utc_s: float | None = None
@@ -80,9 +87,12 @@ class LivePipeline:
         return PlacedEpoch(epoch, t_fix, self.utc.utc_s)
 
     def can_ready(self, placed: PlacedEpoch) -> bool:
-        """Have both CAN signals reached the epoch's time? (They travel another path.)"""
+        """Can the epoch be judged now? Yes once each CAN signal's newest frame is at most
+        ``can_hold_s`` older than the epoch's last grid sample (its value is held that far);
+        otherwise the frames still to come are needed (they travel another path)."""
+        due = placed.t_s - LAST_SAMPLE_BEFORE_FIX_S - self.can_hold_s
         newest = [b.newest_s for b in (self.speed, self.yaw_rate)]
-        return all(t is not None and t >= placed.t_s for t in newest)
+        return all(t is not None and t >= due for t in newest)
 
     def on_gps(self, epoch: GpsEpoch) -> EpochResult | None:
         """Place and process one NMEA epoch at once (see ``place`` and ``process``)."""

@@ -1,11 +1,15 @@
 """The daemon shell: open the endpoints, then loop receive → core → publish.
 
 Two small reader threads (python-can's Notifier for the bus, one for the serial port)
-put what they receive, stamped with the daemon clock, on one bounded queue; the main
-loop owns everything else — the pipeline, the frames it sends, the fault log — so no
-state is shared between threads. Periodic work (STATUS at 1 Hz, ALERT at ``alert_rate_hz``
-while an alarm is active, the NMEA epoch timeout, freeze-frame writing, the systemd
-watchdog) runs from absolute deadlines on the daemon clock.
+hand what they receive, stamped with the daemon clock, to the main loop, which owns
+everything else — the pipeline, the frames it sends, the fault log — so no state is shared
+between threads. NMEA bytes and errors go on a bounded queue that wakes the loop. CAN
+frames go on a bounded inbox that does not: the loop takes them all before anything else
+it does, and is woken by a frame only while a GPS epoch waits for one. So at 100 Hz CAN
+the loop wakes for the GPS and its deadlines, not for every frame. Periodic work (STATUS
+at 1 Hz, ALERT at ``alert_rate_hz`` while an alarm is active, the NMEA epoch timeout while
+an epoch is open, freeze-frame writing, the systemd watchdog, saving the adaptive state)
+runs from absolute deadlines on the daemon clock.
 """
 
 from __future__ import annotations
@@ -35,8 +39,11 @@ from gpsguard.runtime.timebase import OffsetTracker
 log = logging.getLogger("gpsguard")
 
 QUEUE_LIMIT = 10_000
+"""Most items waiting in the queue (NMEA reads, errors), and most CAN frames in the inbox."""
 CAN_WAIT_S = 0.25
 """How long a GPS epoch waits for CAN frames up to its time before it goes on without."""
+CAN_DRAIN_S = 0.25
+"""The longest the inbox goes untaken while no GPS epoch arrives (a GPS outage)."""
 
 
 class SerialPort(Protocol):
@@ -67,7 +74,9 @@ class Recorder(Protocol):
 @dataclass
 class Counters:
     dropped: int = 0
-    """Inputs dropped because the queue was full."""
+    """NMEA reads and errors dropped because the queue was full."""
+    can_dropped: int = 0
+    """CAN frames dropped because the inbox was full (counted by the Notifier thread only)."""
     lag: int = 0
     """Periodic deadlines missed by more than one period."""
     extra: dict[str, int] = field(default_factory=dict)
@@ -109,6 +118,11 @@ class Daemon:
         self._waiting: deque[PlacedEpoch] = deque()
         self._can_failing = False
         self._queue: queue.Queue[tuple[str, Any, float]] = queue.Queue(QUEUE_LIMIT)
+        self._inbox: deque[tuple[can.Message, float]] = deque()
+        self._want_can = False
+        """Set by the loop while an epoch waits for CAN: then a frame wakes it."""
+        self._deadlines: dict[str, float] = dict.fromkeys(
+            ("status", "alert", "flush", "watchdog", "state", "drain"), math.inf)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._notifier: can.Notifier | None = None
@@ -121,7 +135,12 @@ class Daemon:
             self.counters.dropped += 1
 
     def on_message_received(self, msg: can.Message) -> None:
-        self._put("can", msg)
+        if len(self._inbox) >= QUEUE_LIMIT:
+            self.counters.can_dropped += 1
+            return
+        self._inbox.append((msg, self.clock.monotonic()))
+        if self._want_can:
+            self._put("can_wake", None)
 
     def on_can_error(self, exc: Exception) -> None:
         """The receive thread hit a bus error (link down, bus-off): report it, keep trying."""
@@ -152,17 +171,26 @@ class Daemon:
         self.notifier.notify("READY=1")
         log.info("gpsguard running")
         now = self.clock.monotonic()
-        deadlines = {"status": now, "alert": now, "flush": now, "watchdog": now,
-                     "state": now + self.schedule.state_period_s}
+        self._deadlines = {"status": now, "alert": math.inf, "flush": now, "watchdog": now,
+                           "state": now + self.schedule.state_period_s, "drain": now}
         try:
             while not self._stop.is_set():
                 now = self.clock.monotonic()
-                self._periodic(now, deadlines)
-                wait_s = max(0.0, min(deadlines.values()) - self.clock.monotonic())
+                self._take_can()
+                self._periodic(now)
+                # from here on a frame wakes the loop if an epoch waits; the frames that came
+                # before the flag was set are taken now, so none can be missed
+                self._want_can = bool(self._waiting)
+                if self._want_can:
+                    self._take_can()
+                    self._process_ready(self.clock.monotonic())
+                    self._want_can = bool(self._waiting)
+                wait_s = max(0.0, self._next_wake() - self.clock.monotonic())
                 try:
                     kind, item, t_s = self._queue.get(timeout=wait_s / self.clock.rate)
                 except queue.Empty:
                     continue
+                self._take_can()
                 self._handle(kind, item, t_s)
         finally:
             self.notifier.notify("STOPPING=1")
@@ -171,12 +199,28 @@ class Daemon:
             self.recorder.close()
         return 0
 
+    def _next_wake(self) -> float:
+        wake = min(self._deadlines.values())
+        if self._waiting:
+            wake = min(wake, self._waiting[0].t_s + CAN_WAIT_S)
+        return wake
+
+    def _take_can(self) -> None:
+        """Every frame the Notifier has received so far, in order of arrival."""
+        inbox = self._inbox
+        while inbox:
+            msg, receipt_s = inbox.popleft()
+            self._on_can(msg, receipt_s)
+
     def _handle(self, kind: str, item: Any, t_s: float) -> None:
-        if kind == "can":
-            self._on_can(item, t_s)
+        if kind == "can_wake":
+            if self._waiting:
+                self._process_ready(self.clock.monotonic())
         elif kind == "nmea":
             for epoch in self.nmea.feed(item, t_s):
                 self._on_epoch(epoch)
+            if self.nmea.epoch_open and self._deadlines["flush"] == math.inf:
+                self._deadlines["flush"] = t_s + self.schedule.nmea_flush_s
         elif kind == "can_error":
             self.counters.extra["can_errors"] = self.counters.extra.get("can_errors", 0) + 1
             if not self._can_failing:
@@ -237,6 +281,7 @@ class Daemon:
                         event.event_id, verdict.attack.label, verdict.displacement_error_m,
                         verdict.score)
             self._send(self._alert(verdict, active=True))
+            self._deadlines["alert"] = self.clock.monotonic() + self.schedule.alert_period_s
             self.recorder.onset(event, verdict, context)
         else:
             log.warning("spoofing cleared %s after %.1f s", event.event_id,
@@ -244,18 +289,25 @@ class Daemon:
             self._send(self._alert(verdict, active=False))
             self.recorder.clear(event, verdict, context)
 
-    def _periodic(self, now: float, deadlines: dict[str, float]) -> None:
-        s = self.schedule
+    def _periodic(self, now: float) -> None:
+        s, deadlines = self.schedule, self._deadlines
         if now >= deadlines["flush"]:
             for epoch in self.nmea.flush(now):
                 self._on_epoch(epoch)
             self._process_ready(now)
+            # the epoch timeout matters only while an epoch is open
+            deadlines["flush"] = (_next(deadlines["flush"], s.nmea_flush_s, now, self.counters)
+                                  if self.nmea.epoch_open else math.inf)
+        if now >= deadlines["drain"]:
             self.recorder.poll(now)
-            deadlines["flush"] = _next(deadlines["flush"], s.nmea_flush_s, now, self.counters)
+            deadlines["drain"] = _next(deadlines["drain"], CAN_DRAIN_S, now, self.counters)
         if now >= deadlines["alert"]:
             if self.states.event is not None and self.last_verdict is not None:
                 self._send(self._alert(self.last_verdict, active=True))
-            deadlines["alert"] = _next(deadlines["alert"], s.alert_period_s, now, self.counters)
+                deadlines["alert"] = _next(deadlines["alert"], s.alert_period_s, now,
+                                           self.counters)
+            else:
+                deadlines["alert"] = math.inf
         if now >= deadlines["status"]:
             self.states.tick(now)
             self._send(self._status())
@@ -268,7 +320,7 @@ class Daemon:
             deadlines["watchdog"] = _next(deadlines["watchdog"], s.watchdog_period_s, now,
                                           self.counters)
         elif s.watchdog_period_s is None:
-            deadlines["watchdog"] = now + 3600.0
+            deadlines["watchdog"] = math.inf
 
     def _restore_state(self) -> None:
         saved = self.state_store.load() if self.state_store is not None else None
@@ -291,7 +343,8 @@ class Daemon:
 
     def _status(self) -> can.Message:
         return self.codec.status(self.states.state, self.nmea.stats.bad_sentences,
-                                 self.decoder.bad_total, self.counters.dropped,
+                                 self.decoder.bad_total,
+                                 self.counters.dropped + self.counters.can_dropped,
                                  self.states.gps_fix(self.clock.monotonic()),
                                  self.states.event is not None)
 
