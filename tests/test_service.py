@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -15,12 +16,18 @@ from gpsguard.runtime.clock import SystemClock
 from gpsguard_tools.demo import demo_config_text
 
 
+class SilentPort:
+    in_waiting = 0
+
+    def read(self, size: int = 1) -> bytes:
+        return b""
+
+
 @pytest.fixture
-def daemon(tmp_path: Path):  # type: ignore[no-untyped-def]
+def daemon(tmp_path: Path) -> Iterator[service.Daemon]:
     (tmp_path / "gpsguard.toml").write_text(demo_config_text(tmp_path, "test-service", "/dev/null"))
     bus = can.Bus(interface="virtual", channel="test-service", receive_own_messages=False)
-    with open("/dev/null", "rb") as port:
-        yield build_daemon(load_config(tmp_path / "gpsguard.toml"), bus, port, SystemClock())
+    yield build_daemon(load_config(tmp_path / "gpsguard.toml"), bus, SilentPort(), SystemClock())
     bus.shutdown()
 
 
