@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
+import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -44,6 +45,9 @@ NO_BITRATE_INTERFACES = frozenset({"socketcan", "virtual", "udp_multicast", "soc
 STANDARD_ID_MASK = 0x7FF
 EXTENDED_ID_MASK = 0x1FFFFFFF
 BUNDLED_DBC = "gpsguard.dbc"
+GPSD_DEFAULT_PORT = 2947
+SERIAL_ONLY_GPS_KEYS = ("port", "baud")
+"""gps keys that describe a serial port, and so cannot be combined with gps.source."""
 
 
 class ConfigError(Exception):
@@ -106,13 +110,33 @@ class CanConfig:
 
 
 @dataclass(frozen=True)
+class GpsdAddress:
+    """Where gpsd listens (``gps.source = "gpsd://HOST:PORT"``)."""
+
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"gpsd://{host}:{self.port}"
+
+
+@dataclass(frozen=True)
 class GpsConfig:
     port: str
+    """The serial port, when ``gpsd`` is None."""
     baud: int
     rate_hz: int
     """0 = detect the fix rate from the data."""
     latency_s: float
     stale_after_s: float
+    gpsd: GpsdAddress | None = None
+    """Read NMEA from gpsd instead of a serial port."""
+
+    @property
+    def source_name(self) -> str:
+        """The GPS input as the log names it: the serial port, or the gpsd URL."""
+        return str(self.gpsd) if self.gpsd is not None else self.port
 
 
 @dataclass(frozen=True)
@@ -305,12 +329,36 @@ def _gps(t: _Table) -> GpsConfig:
     baud = t.integer("baud", 9600, 1, 4_000_000)
     if baud not in GPS_BAUDS:
         raise t.error("baud", f"must be one of {', '.join(map(str, GPS_BAUDS))}, got {baud}")
+    gpsd = None
+    if "source" in t.data:
+        gpsd = _gpsd_address(t, t.string("source"))
+        both = [key for key in SERIAL_ONLY_GPS_KEYS if key in t.data]
+        if both:
+            raise t.error("source", f"cannot be combined with gps.{both[0]}, which is for a serial "
+                          "port: set gps.source (gpsd) or gps.port (serial), not both")
     cfg = GpsConfig(port=t.string("port", "/dev/ttyACM0"), baud=baud,
                     rate_hz=t.integer("rate_hz", 0, 0, 20),
                     latency_s=t.number("latency_s", 0.0, -1.0, 1.0),
-                    stale_after_s=t.number("stale_after_s", 1.5, 0.05, 10.0))
+                    stale_after_s=t.number("stale_after_s", 1.5, 0.05, 10.0),
+                    gpsd=gpsd)
     t.done()
     return cfg
+
+
+def _gpsd_address(t: _Table, source: str) -> GpsdAddress:
+    """``gpsd://HOST[:PORT]`` (port 2947 if left out; IPv6 hosts in brackets)."""
+    expected = 'must be "gpsd://HOST:PORT" (e.g. "gpsd://127.0.0.1:2947")'
+    try:
+        url = urllib.parse.urlsplit(source)
+        port = url.port
+    except ValueError as exc:
+        raise t.error("source", f"{expected}, got {source!r} ({exc})") from None
+    if url.scheme != "gpsd":
+        raise t.error("source", f"{expected}, got {source!r}; a serial port goes in gps.port")
+    if not url.hostname or url.username is not None or url.path not in ("", "/") \
+            or url.query or url.fragment or port == 0:
+        raise t.error("source", f"{expected}, got {source!r}")
+    return GpsdAddress(url.hostname, GPSD_DEFAULT_PORT if port is None else port)
 
 
 def _output(t: _Table) -> OutputConfig:

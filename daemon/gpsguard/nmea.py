@@ -415,6 +415,21 @@ class NmeaReader:
         self._expire(now_s, out)
         return out
 
+    def link_lost(self) -> list[GpsEpoch]:
+        """The byte stream was cut (device gone, connection lost); the next bytes start a new one.
+
+        The sentence in progress is dropped (counted as ``truncated``), so it cannot be glued
+        to the first bytes of the new stream, and the pending epoch is completed and returned.
+        """
+        if self._in_sentence and not self._skipping:
+            self._count_bad("truncated", self._line.decode("ascii"))
+        self._line.clear()
+        self._in_sentence = False
+        self._skipping = False
+        out: list[GpsEpoch] = []
+        self._close(out)
+        return out
+
     def _frame(self, data: bytes, on_line: Callable[[str, bool], None]) -> None:
         """Split bytes into sentences: ``on_line(text, ended by a line ending rather than a '$')``."""
         pos, end = 0, len(data)

@@ -7,11 +7,15 @@ with it and the daemon reads it, so the daemon sees exactly what it would see li
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import os
+import struct
+import termios
 import threading
+import time
 import tty
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -171,34 +175,103 @@ class ScenarioResult:
 
 def run_scenario(out: Path, speed: float, drive: Drive, specs: list[attacks.AttackSpec],
                  nmea_filter: Callable[[float, bytes], bytes | None] | None = None,
-                 announce: bool = True) -> ScenarioResult:
+                 announce: bool = True,
+                 device_gone: Sequence[tuple[float, float]] = ()) -> ScenarioResult:
     """Replay ``drive`` with ``specs`` into an in-process daemon; score its alerts.
 
     ``nmea_filter(t_rel_s, data)`` may rewrite or drop (None) each NMEA epoch — a GPS outage.
+    ``device_gone``: (from, to) drive seconds during which the GPS device does not exist.
     """
     track = attacked_track(drive, specs, 10.0)
     codec = FrameCodec()
     events = list(drive_events(drive, track, codec))
     return run_events(out, speed, lambda channel, port, d: demo_config_text(d, channel, port),
-                      events, specs, nmea_filter, announce)
+                      events, specs, nmea_filter, announce, device_gone)
 
 
 ConfigText = Callable[[str, str, Path], str]
 """(virtual channel, pty path, output folder) → the daemon's config file text."""
 
 
+class PtyGps:
+    """A GPS receiver on a pty, reached through a symlink the way udev names one (/dev/gps0).
+
+    ``unplug`` closes the pty and removes the link (the device is gone); ``plug`` creates a
+    new pty and points the link at it. ``unplug(cut_bytes)`` first writes the start of a
+    sentence, and the next ``write`` after ``plug`` starts in the middle of one: the cable
+    was pulled, and put back, mid-sentence.
+    """
+
+    def __init__(self, link: Path) -> None:
+        self.link = link
+        self._fds: tuple[int, int] | None = None
+        self._cut_next = False
+        self.plug()
+
+    @property
+    def present(self) -> bool:
+        return self._fds is not None
+
+    def plug(self) -> None:
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        tmp = self.link.with_name(self.link.name + ".new")
+        tmp.unlink(missing_ok=True)
+        tmp.symlink_to(os.ttyname(slave))
+        tmp.replace(self.link)
+        self._fds = (master, slave)
+
+    def unplug(self, cut_bytes: bytes = b"") -> None:
+        if self._fds is None:
+            return
+        if cut_bytes:
+            os.write(self._fds[0], cut_bytes)
+            self._cut_next = True
+            self._drained(self._fds[1])
+        self.link.unlink(missing_ok=True)
+        for fd in self._fds:
+            os.close(fd)
+        self._fds = None
+
+    @staticmethod
+    def _drained(slave: int, timeout_s: float = 2.0) -> None:
+        """Wait until the reader took what was written (a pty drops unread bytes on close)."""
+        done = threading.Event()
+        deadline = time.monotonic() + timeout_s
+        while _unread(slave) and time.monotonic() < deadline:
+            done.wait(0.002)
+
+    def write(self, data: bytes) -> None:
+        if self._fds is None:
+            return
+        if self._cut_next:
+            self._cut_next = False
+            data = data[data.find(b",", data.find(b",") + 1):]  # from inside the first sentence
+        os.write(self._fds[0], data)
+
+    def close(self) -> None:
+        self.unplug()
+
+
+def _unread(fd: int) -> int:
+    return struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]
+
+
 def run_events(out: Path, speed: float, config_text: ConfigText, events: list[Event],
                specs: list[attacks.AttackSpec],
                nmea_filter: Callable[[float, bytes], bytes | None] | None = None,
-               announce: bool = True) -> ScenarioResult:
-    """Replay ``events`` (CAN frames and NMEA epochs) into an in-process daemon."""
+               announce: bool = True,
+               device_gone: Sequence[tuple[float, float]] = ()) -> ScenarioResult:
+    """Replay ``events`` (CAN frames and NMEA epochs) into an in-process daemon.
+
+    ``device_gone``: (from, to) drive seconds during which the GPS device does not exist.
+    """
     out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
-    master, slave = os.openpty()
-    tty.setraw(slave)
+    gps = PtyGps(out / "gps0")
     channel = f"gpsguard-demo-{os.getpid()}-{threading.get_ident()}"
     config_path = out / "demo.toml"
-    config_path.write_text(config_text(channel, os.ttyname(slave), out))
+    config_path.write_text(config_text(channel, str(gps.link), out))
     config = load_config(config_path)
     start_s = events[0].t_s
     clock = ScaledClock(start_s, speed)
@@ -207,11 +280,8 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: list[Ev
     listener_bus = can.Bus(interface="virtual", channel=channel)
     capture = AlertCapture(codec, clock)
     notifier = can.Notifier(listener_bus, [capture])
-    import serial
-
-    port = serial.Serial(os.ttyname(slave), timeout=0.05)
     daemon_bus = can.Bus(can_filters=input_decoder(config).filters(), **config.can.bus_kwargs())
-    daemon = build_daemon(config, daemon_bus, port, clock)
+    daemon = build_daemon(config, daemon_bus, clock)
     worker = threading.Thread(target=daemon.run, name="gpsguard-daemon")
     worker.start()
     announced: set[int] = set()
@@ -224,9 +294,14 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: list[Ev
 
     def write_gps(data: bytes) -> None:
         t_rel = clock.monotonic() - start_s
+        gone = any(a <= t_rel < b for a, b in device_gone)
+        if gone and gps.present:
+            gps.unplug(data[:data.find(b",", data.find(b",") + 1)])
+        elif not gone and not gps.present:
+            gps.plug()
         kept = data if nmea_filter is None else nmea_filter(t_rel, data)
         if kept:
-            os.write(master, kept)
+            gps.write(kept)
 
     replayer = Replayer(sender, write_gps, clock, progress)
     stamp = _ClockStamp(clock, start_s)
@@ -241,14 +316,14 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: list[Ev
         notifier.stop()
         for bus in (sender, listener_bus, daemon_bus):
             bus.shutdown()
-        port.close()
-        os.close(master)
-        os.close(slave)
+        gps.close()
     outcomes, false_alarms = score(specs, capture.onsets(), start_s)
     facts = {"frames": stats.frames, "epochs": stats.epochs, "status_frames": len(capture.status),
              "alert_frames": len(capture.alerts), "fault_dir": str(config.log.dir),
              "duration_s": float(events[-1].t_s - start_s), "speed": speed,
-             "replay_late_s": stats.late_s}
+             "replay_late_s": stats.late_s, "gps_source": daemon.gps.stats,
+             "nmea_bad": dict(daemon.nmea.stats.bad_by_kind),
+             "nmea_garbage_bytes": daemon.nmea.stats.garbage_bytes}
     return ScenarioResult(outcomes, false_alarms, capture, start_s, facts)
 
 

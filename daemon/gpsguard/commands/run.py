@@ -1,4 +1,8 @@
-"""gpsguard run: the service. CAN + serial GPS in, alert frames and fault log out."""
+"""gpsguard run: the service. CAN + GPS (serial or gpsd) in, alert frames and fault log out.
+
+A missing CAN interface is fatal (69, systemd restarts the unit); a missing GPS is not: the
+daemon starts, reports GPS unavailable in STATUS and keeps reopening the port (or gpsd).
+"""
 
 from __future__ import annotations
 
@@ -28,8 +32,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"gpsguard: {exc}", file=sys.stderr)
         return EX_CONFIG
     setup_logging(config.log.level)
-    import serial
-
     from gpsguard.runtime.assemble import build_daemon, input_decoder, open_bus, systemd_environment
     from gpsguard.runtime.clock import SystemClock
 
@@ -38,14 +40,8 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, ValueError, ImportError) as exc:
         log.error("cannot open CAN %s/%s: %s", config.can.interface, config.can.channel, exc)
         return EX_UNAVAILABLE
-    try:
-        port = serial.Serial(config.gps.port, config.gps.baud, timeout=0.05)
-    except (OSError, ValueError) as exc:
-        log.error("cannot open GPS port %s: %s", config.gps.port, exc)
-        bus.shutdown()
-        return EX_UNAVAILABLE
     watchdog, notify_socket = systemd_environment()
-    daemon = build_daemon(config, bus, port, SystemClock(), watchdog, notify_socket)
+    daemon = build_daemon(config, bus, SystemClock(), watchdog, notify_socket)
 
     def stop(signum: int, _frame: FrameType | None) -> None:
         log.info("signal %d: stopping", signum)
@@ -56,5 +52,4 @@ def run(args: argparse.Namespace) -> int:
     try:
         return daemon.run()
     finally:
-        port.close()
         bus.shutdown()

@@ -1,12 +1,15 @@
 """Building a Daemon from a Config: the one place that wires the parts together.
 
-``gpsguard run`` opens the real endpoints (SocketCAN, the serial port) and calls this;
-``gpsguard demo`` and the integration tests pass a virtual bus, a pty and a scaled clock.
+``gpsguard run`` opens the real CAN bus and calls this; ``gpsguard demo`` and the integration
+tests pass a virtual bus and a scaled clock. The GPS (a serial port, or gpsd) is opened by the
+daemon's GPS source, which keeps reopening it while it is missing.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import can
@@ -19,10 +22,11 @@ from gpsguard.faultlog import file_identity, new_event_id
 from gpsguard.frames import FrameCodec
 from gpsguard.runtime.can_input import CanDecoder, SignalSpec
 from gpsguard.runtime.clock import Clock
+from gpsguard.runtime.gps_source import GpsdLink, GpsLink, GpsSource, SerialLink
 from gpsguard.runtime.notify import SystemdNotifier
 from gpsguard.runtime.pipeline import LivePipeline
 from gpsguard.runtime.recorder import FaultRecorder
-from gpsguard.runtime.service import Daemon, Schedule, SerialPort
+from gpsguard.runtime.service import Daemon, Schedule
 from gpsguard.runtime.state import StateStore
 
 
@@ -49,8 +53,20 @@ def open_bus(config: Config, decoder: CanDecoder) -> can.BusABC:
     return can.Bus(can_filters=decoder.filters(), **config.can.bus_kwargs())
 
 
-def build_daemon(config: Config, bus: can.BusABC, serial: SerialPort, clock: Clock,
-                 watchdog_usec: str | None = None, notify_socket: str | None = None) -> Daemon:
+def gps_source(config: Config, clock: Clock) -> GpsSource:
+    """The configured GPS input: gpsd (``gps.source``) or the serial port (``gps.port``)."""
+    gps = config.gps
+    opener: Callable[[], GpsLink]
+    if gps.gpsd is not None:
+        opener = partial(GpsdLink, gps.gpsd.host, gps.gpsd.port)
+    else:
+        opener = partial(SerialLink, gps.port, gps.baud)
+    return GpsSource(gps.source_name, opener, clock)
+
+
+def build_daemon(config: Config, bus: can.BusABC, clock: Clock, watchdog_usec: str | None = None,
+                 notify_socket: str | None = None, gps: GpsSource | None = None) -> Daemon:
+    """The daemon for ``config``; ``gps`` defaults to the configured source (``gps_source``)."""
     decoder = input_decoder(config)
     model, monitor, calibration_path = detector_parts(config)
     pipeline = LivePipeline(monitor, model, config.can.speed.stale_after_s,
@@ -64,7 +80,8 @@ def build_daemon(config: Config, bus: can.BusABC, serial: SerialPort, clock: Clo
                                           "calibration_sha256":
                                           file_identity(calibration_path)["sha256"],
                                           "mode": config.detector.mode})
-    return Daemon(bus, serial, pipeline, decoder, codec, recorder, clock,
+    gps = gps if gps is not None else gps_source(config, clock)
+    return Daemon(bus, gps, pipeline, decoder, codec, recorder, clock,
                   SystemdNotifier(notify_socket), config.gps.stale_after_s, schedule,
                   lambda: new_event_id(clock.wall()), store)
 

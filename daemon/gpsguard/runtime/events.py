@@ -30,9 +30,11 @@ class StateTracker:
         self.last_fix_s: float | None = None
         self.started_s: float | None = None
         self.can_stale = False
+        self.link_lost_s: float | None = None
 
     def on_epoch(self, t_s: float, gps_valid: bool, can_stale: bool) -> None:
-        if gps_valid:
+        # a fix from before the link was lost (still waiting for its CAN data) is not a fix now
+        if gps_valid and (self.link_lost_s is None or t_s > self.link_lost_s):
             self.last_fix_s = t_s
         self.can_stale = can_stale
         self._refresh(t_s)
@@ -52,6 +54,12 @@ class StateTracker:
         self._refresh(verdict.t_s)
         return transition
 
+    def gps_link_lost(self, now_s: float) -> None:
+        """The GPS device or gpsd went away: GPS unavailable from now, not only once it is stale."""
+        self.link_lost_s = now_s
+        self.last_fix_s = None
+        self._refresh(now_s)
+
     def tick(self, now_s: float) -> None:
         self._refresh(now_s)
 
@@ -68,7 +76,8 @@ class StateTracker:
             self.state = DaemonState.CAN_STALE
         elif self.gps_fix(now_s):
             self.state = DaemonState.OK
-        elif self.last_fix_s is None and now_s - self.started_s <= self.gps_stale_s:
+        elif (self.last_fix_s is None and self.link_lost_s is None
+              and now_s - self.started_s <= self.gps_stale_s):
             self.state = DaemonState.STARTING
         else:
             self.state = DaemonState.GPS_UNAVAILABLE

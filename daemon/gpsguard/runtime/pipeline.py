@@ -38,6 +38,8 @@ class PlacedEpoch:
     """The fix's time on the daemon clock."""
     utc_s: float
     """Its UTC time, unwrapped across midnights."""
+    after_link_loss: bool = False
+    """The first epoch after the GPS link was lost and reopened: no displacement across the gap."""
 
 
 @dataclass(frozen=True)
@@ -74,10 +76,10 @@ class LivePipeline:
     def on_yaw_rate(self, t_s: float, yaw_rate_rps_left: float) -> None:
         self.yaw_rate.append(t_s, yaw_rate_rps_left)
 
-    def place(self, epoch: GpsEpoch) -> PlacedEpoch:
+    def place(self, epoch: GpsEpoch, after_link_loss: bool = False) -> PlacedEpoch:
         """Put an epoch on the daemon clock (call once, when it arrives)."""
         t_fix = self.utc.map(epoch.utc_time_s, epoch.receive_s) - self.gps_latency_s
-        return PlacedEpoch(epoch, t_fix, self.utc.utc_s)
+        return PlacedEpoch(epoch, t_fix, self.utc.utc_s, after_link_loss)
 
     def can_ready(self, placed: PlacedEpoch) -> bool:
         """Have both CAN signals reached the epoch's time? (They travel another path.)"""
@@ -91,6 +93,9 @@ class LivePipeline:
     def process(self, placed: PlacedEpoch) -> EpochResult | None:
         """Process one placed epoch; None when it is a duplicate or out of order."""
         epoch, t_fix, utc_s = placed.epoch, placed.t_s, placed.utc_s
+        if placed.after_link_loss:
+            # whatever the receiver says next, it is not compared with a fix from before the gap
+            self.monitor.restart_gps()
         fix = self._fix(epoch, t_fix)
         if self._last_utc_s is None:
             self._last_utc_s = utc_s

@@ -1,6 +1,6 @@
 """The daemon shell: open the endpoints, then loop receive → core → publish.
 
-Two small reader threads (python-can's Notifier for the bus, one for the serial port)
+Two small reader threads (python-can's Notifier for the bus, one for the GPS source)
 put what they receive, stamped with the daemon clock, on one bounded queue; the main
 loop owns everything else — the pipeline, the frames it sends, the fault log — so no
 state is shared between threads. Periodic work (STATUS at 1 Hz, ALERT at ``alert_rate_hz``
@@ -27,6 +27,7 @@ from gpsguard.nmea import GpsEpoch, NmeaReader
 from gpsguard.runtime.can_input import CanDecoder
 from gpsguard.runtime.clock import Clock
 from gpsguard.runtime.events import Event, StateTracker
+from gpsguard.runtime.gps_source import GpsSource
 from gpsguard.runtime.notify import SystemdNotifier
 from gpsguard.runtime.pipeline import EpochResult, LivePipeline, PlacedEpoch
 from gpsguard.runtime.state import AdaptiveState, StateStore
@@ -37,13 +38,6 @@ log = logging.getLogger("gpsguard")
 QUEUE_LIMIT = 10_000
 CAN_WAIT_S = 0.25
 """How long a GPS epoch waits for CAN frames up to its time before it goes on without."""
-
-
-class SerialPort(Protocol):
-    def read(self, size: int = 1) -> bytes: ...
-
-    @property
-    def in_waiting(self) -> int: ...
 
 
 class Recorder(Protocol):
@@ -86,12 +80,12 @@ class Schedule:
 class Daemon:
     """One running gpsguard: inputs in, alerts and status out, every event logged."""
 
-    def __init__(self, bus: can.BusABC, serial: SerialPort, pipeline: LivePipeline,
+    def __init__(self, bus: can.BusABC, gps: GpsSource, pipeline: LivePipeline,
                  decoder: CanDecoder, codec: FrameCodec, recorder: Recorder, clock: Clock,
                  notifier: SystemdNotifier, gps_stale_s: float, schedule: Schedule,
                  event_ids: Callable[[], str], state_store: StateStore | None = None) -> None:
         self.bus = bus
-        self.serial = serial
+        self.gps = gps
         self.pipeline = pipeline
         self.decoder = decoder
         self.codec = codec
@@ -108,6 +102,7 @@ class Daemon:
         self.last_verdict: Verdict | None = None
         self._waiting: deque[PlacedEpoch] = deque()
         self._can_failing = False
+        self._gps_restart = False
         self._queue: queue.Queue[tuple[str, Any, float]] = queue.Queue(QUEUE_LIMIT)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -128,15 +123,14 @@ class Daemon:
         self._put("can_error", exc)
         self._stop.wait(0.2)  # no busy loop while the link stays down
 
-    def _read_serial(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data = self.serial.read(max(1, self.serial.in_waiting))
-            except Exception as exc:  # a vanished device raises SerialException or OSError
-                self._put("serial_error", exc)
-                return
-            if data:
-                self._put("nmea", data)
+    def _read_gps(self) -> None:
+        """The GPS reader thread: the source reopens a lost link itself; link changes are queued
+        in order with the bytes, so the main loop sees exactly where the stream was cut."""
+        try:
+            self.gps.run(self._stop, lambda data: self._put("nmea", data),
+                         lambda up: self._put("gps_link", up))
+        except Exception as exc:  # a bug, not a lost device (those the source handles): say so
+            self._put("gps_error", exc)
 
     # ---- the loop ----------------------------------------------------------------------
     def stop(self) -> None:
@@ -145,7 +139,7 @@ class Daemon:
     def run(self) -> int:
         """Run until ``stop()``; returns the exit status."""
         self._notifier = can.Notifier(self.bus, [_BusListener(self)], timeout=0.1)
-        serial_thread = threading.Thread(target=self._read_serial, name="gps-serial", daemon=True)
+        serial_thread = threading.Thread(target=self._read_gps, name="gps-reader", daemon=True)
         serial_thread.start()
         self._threads.append(serial_thread)
         self._restore_state()
@@ -167,6 +161,8 @@ class Daemon:
         finally:
             self.notifier.notify("STOPPING=1")
             self._notifier.stop()
+            for thread in self._threads:  # the GPS reader closes its link within one read timeout
+                thread.join(timeout=2.0)
             self._save_state()
             self.recorder.close()
         return 0
@@ -182,9 +178,21 @@ class Daemon:
             if not self._can_failing:
                 log.error("CAN receive failed: %s; retrying", item)
                 self._can_failing = True
-        elif kind == "serial_error":
-            log.error("GPS serial port failed: %s", item)
-            self.counters.extra["serial_errors"] = self.counters.extra.get("serial_errors", 0) + 1
+        elif kind == "gps_link":
+            self._on_gps_link(item, t_s)
+        elif kind == "gps_error":
+            log.error("GPS reader stopped: %r", item)
+            self.counters.extra["gps_errors"] = self.counters.extra.get("gps_errors", 0) + 1
+
+    def _on_gps_link(self, up: bool, t_s: float) -> None:
+        """The GPS link went down or came back (``t_s``: when the reader thread noticed)."""
+        if up:
+            return
+        self.counters.extra["gps_link_lost"] = self.counters.extra.get("gps_link_lost", 0) + 1
+        for epoch in self.nmea.link_lost():
+            self._on_epoch(epoch)
+        self._gps_restart = True
+        self.states.gps_link_lost(t_s)
 
     def _on_can(self, msg: can.Message, receipt_s: float) -> None:
         if self._can_failing:
@@ -202,7 +210,8 @@ class Daemon:
 
     def _on_epoch(self, epoch: GpsEpoch) -> None:
         self.recorder.on_nmea(epoch.raw_lines, epoch.receive_s)
-        self._waiting.append(self.pipeline.place(epoch))
+        self._waiting.append(self.pipeline.place(epoch, after_link_loss=self._gps_restart))
+        self._gps_restart = False
         self._process_ready(self.clock.monotonic())
 
     def _process_ready(self, now: float) -> None:

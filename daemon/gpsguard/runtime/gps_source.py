@@ -1,0 +1,218 @@
+"""The GPS input: one link (a serial port, or a gpsd connection), reopened whenever it goes away.
+
+``GpsSource`` owns the policy — open, read, close, reopen with capped exponential backoff,
+log once per outage, count reconnects — and tells its caller when the link goes down and
+comes back, so the NMEA reader can drop a cut sentence and the pipeline can treat the gap
+as a GPS outage. A link (``SerialLink``, ``GpsdLink``) does only its own I/O: it opens in
+its constructor, ``read`` returns what arrived (``b""`` after a short timeout) and raises
+``OSError`` once the device or the connection is gone.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from gpsguard.runtime.clock import Clock
+
+log = logging.getLogger("gpsguard")
+
+SERIAL_READ_TIMEOUT_S = 0.05
+GPSD_CONNECT_TIMEOUT_S = 2.0
+GPSD_READ_TIMEOUT_S = 0.05
+GPSD_WATCH = b'?WATCH={"enable":true,"nmea":true};\n'
+"""gpsd's raw NMEA watch: the device's sentences as received, plus gpsd's JSON replies."""
+GPSD_MAX_LINE_BYTES = 65_536
+"""A gpsd line longer than this is not NMEA nor a reply we expect; it is dropped."""
+
+
+class GpsLink(Protocol):
+    """One open connection to the GPS receiver."""
+
+    def read(self) -> bytes:
+        """Bytes received (``b""`` after a short timeout); raises OSError once the link is gone."""
+        ...
+
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class Backoff:
+    """Capped exponential backoff between reopen attempts, in daemon-clock seconds."""
+
+    first_s: float = 0.5
+    max_s: float = 10.0
+    factor: float = 2.0
+
+    def delay_s(self, attempt: int) -> float:
+        """Wait before reopen attempt ``attempt`` (0 = the first after a failure)."""
+        return min(self.max_s, self.first_s * self.factor ** min(attempt, 64))
+
+
+@dataclass
+class SourceStats:
+    connects: int = 0
+    reconnects: int = 0
+    """Connections made after a lost or missing link (the first connection is not one)."""
+    outages: int = 0
+    """Times an open link was lost."""
+    failed_opens: int = 0
+    last_outage_s: float | None = None
+    """Daemon-clock seconds from losing the link (or starting without it) to reconnecting."""
+    outage_s: list[float] = field(default_factory=list)
+    """Every completed outage, in order (kept short: the last 100)."""
+
+
+class GpsSource:
+    """Opens a GPS link with ``opener``, reads it, and reopens it after a loss, with backoff."""
+
+    def __init__(self, name: str, opener: Callable[[], GpsLink], clock: Clock,
+                 backoff: Backoff | None = None) -> None:
+        self.name = name
+        self.opener = opener
+        self.clock = clock
+        self.backoff = backoff if backoff is not None else Backoff()
+        self.stats = SourceStats()
+
+    def run(self, stop: threading.Event, on_data: Callable[[bytes], None],
+            on_link: Callable[[bool], None]) -> None:
+        """Until ``stop`` is set: ``on_data(bytes)`` for what arrives, ``on_link(up)`` on changes."""
+        attempt = 0
+        down_since = self.clock.monotonic()
+        while not stop.is_set():
+            link = self._open(attempt)
+            if link is None:
+                attempt += 1
+                stop.wait(self.backoff.delay_s(attempt - 1) / self.clock.rate)
+                continue
+            self._connected(down_since)
+            on_link(True)
+            delivered = self._pump(link, stop, on_data)
+            if stop.is_set():
+                return
+            on_link(False)
+            down_since = self.clock.monotonic()
+            # a link that opens but fails before delivering anything must not spin: keep backing off
+            attempt = 0 if delivered else attempt + 1
+            stop.wait(self.backoff.delay_s(attempt) / self.clock.rate)
+            attempt += 1
+
+    def _open(self, attempt: int) -> GpsLink | None:
+        try:
+            return self.opener()
+        except (OSError, ValueError) as exc:
+            self.stats.failed_opens += 1
+            if attempt == 0:
+                log.error("GPS %s unavailable: %s; retrying every %g-%g s", self.name, exc,
+                          self.backoff.first_s, self.backoff.max_s)
+            else:
+                log.debug("GPS %s still unavailable (attempt %d): %s", self.name, attempt + 1, exc)
+            return None
+
+    def _connected(self, down_since: float) -> None:
+        first = self.stats.connects == 0 and self.stats.failed_opens == 0
+        self.stats.connects += 1
+        if first:
+            log.info("GPS %s open", self.name)
+            return
+        self.stats.reconnects += 1
+        outage_s = self.clock.monotonic() - down_since
+        self.stats.last_outage_s = outage_s
+        self.stats.outage_s = [*self.stats.outage_s[-99:], outage_s]
+        log.warning("GPS %s connected after %.1f s without it", self.name, outage_s)
+
+    def _pump(self, link: GpsLink, stop: threading.Event, on_data: Callable[[bytes], None]) -> bool:
+        """Read until the link fails or ``stop``; True if it delivered any bytes."""
+        delivered = False
+        try:
+            while not stop.is_set():
+                data = link.read()
+                if data:
+                    delivered = True
+                    on_data(data)
+        except OSError as exc:
+            self.stats.outages += 1
+            log.error("GPS %s lost: %s; reconnecting", self.name, exc)
+        finally:
+            try:
+                link.close()
+            except OSError as exc:
+                log.debug("closing GPS %s: %s", self.name, exc)
+        return delivered
+
+
+class SerialLink:
+    """A serial port (pyserial), opened on construction."""
+
+    def __init__(self, port: str, baud: int) -> None:
+        import serial
+
+        self.port: Any = serial.Serial(port, baud, timeout=SERIAL_READ_TIMEOUT_S)
+
+    def read(self) -> bytes:
+        data: bytes = self.port.read(max(1, self.port.in_waiting))
+        return data
+
+    def close(self) -> None:
+        self.port.close()
+
+
+class GpsdLink:
+    """A TCP client of gpsd with the raw NMEA watch; passes on the NMEA lines only.
+
+    gpsd interleaves its JSON replies (VERSION, DEVICES, WATCH, ERROR) with the sentences;
+    they are whole lines beginning with ``{`` and are dropped (counted in ``json_lines``).
+    """
+
+    def __init__(self, host: str, port: int) -> None:
+        self.sock = socket.create_connection((host, port), timeout=GPSD_CONNECT_TIMEOUT_S)
+        try:
+            self.sock.settimeout(GPSD_READ_TIMEOUT_S)
+            self.sock.sendall(GPSD_WATCH)
+        except OSError:
+            self.sock.close()
+            raise
+        self.lines = GpsdLines()
+
+    def read(self) -> bytes:
+        try:
+            chunk = self.sock.recv(4096)
+        except TimeoutError:
+            return b""
+        if not chunk:
+            raise ConnectionError("gpsd closed the connection")
+        return self.lines.feed(chunk)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class GpsdLines:
+    """Splits gpsd's output into lines; returns the NMEA ones, drops JSON and overlong lines."""
+
+    def __init__(self) -> None:
+        self._partial = bytearray()
+        self.json_lines = 0
+        self.overlong_lines = 0
+
+    def feed(self, chunk: bytes) -> bytes:
+        self._partial += chunk
+        end = self._partial.rfind(b"\n")
+        if end < 0:
+            if len(self._partial) > GPSD_MAX_LINE_BYTES:
+                self.overlong_lines += 1
+                self._partial.clear()
+            return b""
+        complete = bytes(self._partial[:end + 1])
+        del self._partial[:end + 1]
+        kept = []
+        for line in complete.splitlines(keepends=True):
+            if line.lstrip().startswith(b"{"):
+                self.json_lines += 1
+            else:
+                kept.append(line)
+        return b"".join(kept)
