@@ -193,12 +193,42 @@ def test_bad_enum_message_is_exactly_the_documented_one(tmp_path: Path) -> None:
     (MINIMAL + "[log]\nfreeze_frame_s = -1\n", "log.freeze_frame_s", "between 0 and 120"),
     (MINIMAL + '[log]\ndir = ""\n', "log.dir", "must not be empty"),
     (MINIMAL + "bitrate = 2000000\n", "can.bitrate", "between 5000 and 1000000"),
+    (MINIMAL + '[gps]\nsource = "gpsd://localhost:2947"\nport = "/dev/ttyACM0"\n', "gps.source",
+     "cannot be combined with gps.port, which is for a serial port"),
+    (MINIMAL + '[gps]\nsource = "gpsd://localhost"\nbaud = 9600\n', "gps.source",
+     "cannot be combined with gps.baud"),
+    (MINIMAL + '[gps]\nsource = "/dev/ttyUSB0"\n', "gps.source", "a serial port goes in gps.port"),
+    (MINIMAL + '[gps]\nsource = "tcp://localhost:2947"\n', "gps.source", 'must be "gpsd://HOST:PORT"'),
+    (MINIMAL + '[gps]\nsource = "gpsd://:2947"\n', "gps.source", "got 'gpsd://:2947'"),
+    (MINIMAL + '[gps]\nsource = "gpsd://localhost:99999"\n', "gps.source", "out of range"),
+    (MINIMAL + '[gps]\nsource = "gpsd://localhost:0"\n', "gps.source", "gpsd://HOST:PORT"),
+    (MINIMAL + '[gps]\nsource = "gpsd://localhost:2947/dev/gps0"\n', "gps.source", "gpsd://HOST:PORT"),
+    (MINIMAL + '[gps]\nsource = ""\n', "gps.source", "must not be empty"),
+    (MINIMAL + "[gps]\nsource = 2947\n", "gps.source", "must be a string"),
 ])
 def test_each_mistake_names_its_key(tmp_path: Path, text: str, key: str, reason: str) -> None:
     exc = error_for(tmp_path, text)
     assert exc.key == key
     assert reason in str(exc)
     assert f": {key}: " in str(exc)
+
+
+@pytest.mark.parametrize(("source", "host", "port"), [
+    ("gpsd://127.0.0.1:2947", "127.0.0.1", 2947),
+    ("gpsd://gateway.local", "gateway.local", 2947),
+    ("gpsd://[::1]:3000", "::1", 3000),
+])
+def test_gps_source_reads_gpsd_instead_of_the_serial_port(tmp_path: Path, source: str, host: str,
+                                                           port: int) -> None:
+    config = load_config(write_config(tmp_path, MINIMAL + f'[gps]\nsource = "{source}"\n'))
+    assert config.gps.gpsd is not None
+    assert (config.gps.gpsd.host, config.gps.gpsd.port) == (host, port)
+    assert config.gps.source_name == source if ":" in source[7:] else f"{source}:2947"
+
+
+def test_without_gps_source_the_serial_port_is_read(tmp_path: Path) -> None:
+    config = load_config(write_config(tmp_path, MINIMAL + '[gps]\nport = "/dev/gps0"\n'))
+    assert config.gps.gpsd is None and config.gps.source_name == "/dev/gps0"
 
 
 def test_malformed_toml_gives_the_line_number(tmp_path: Path) -> None:

@@ -7,8 +7,6 @@ removes the link, and later points it at a new pty.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 

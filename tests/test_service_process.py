@@ -122,6 +122,8 @@ BAD_CONFIGS = [
     ("unknown DBC signal", ("", ""), "\n[can.speed]\nsignal = \"NOPE\"\n", "can.speed.signal"),
     ("unreadable model", ("", ""), "\n[detector]\nmodel = \"missing.npz\"\n", "detector.model"),
     ("malformed TOML", ("", ""), "\n[gps\n", "line"),
+    ("gpsd and a serial port", ("[gps]\n", '[gps]\nsource = "gpsd://127.0.0.1:2947"\n'), "",
+     "gps.source"),
 ]
 
 

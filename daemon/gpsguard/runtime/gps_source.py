@@ -146,12 +146,12 @@ class GpsSource:
 
 
 class SerialLink:
-    """A serial port (pyserial), opened on construction."""
+    """A serial port, opened on construction: a device path, or a pyserial URL (``socket://``)."""
 
     def __init__(self, port: str, baud: int) -> None:
         import serial
 
-        self.port: Any = serial.Serial(port, baud, timeout=SERIAL_READ_TIMEOUT_S)
+        self.port: Any = serial.serial_for_url(port, baud, timeout=SERIAL_READ_TIMEOUT_S)
 
     def read(self) -> bytes:
         data: bytes = self.port.read(max(1, self.port.in_waiting))
