@@ -77,6 +77,7 @@ def test_no_alert_across_the_unplugs_and_detection_resumes_after_them(
     result, _ = unplugged
     assert result.false_alarms == 0
     [outcome] = result.outcomes
+    print(f"attack at {outcome.onset_s:.1f} s, alert at {outcome.detected_s} s as {outcome.detected_as}")
     assert outcome.detected_s is not None and outcome.type_correct, outcome
     assert outcome.detected_as == AttackType.TURN_BY_TURN.label
 

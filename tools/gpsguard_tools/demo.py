@@ -7,11 +7,8 @@ with it and the daemon reads it, so the daemon sees exactly what it would see li
 
 from __future__ import annotations
 
-import fcntl
 import logging
 import os
-import struct
-import termios
 import threading
 import time
 import tty
@@ -221,25 +218,21 @@ class PtyGps:
         tmp.replace(self.link)
         self._fds = (master, slave)
 
-    def unplug(self, cut_bytes: bytes = b"") -> None:
+    def unplug(self, cut_bytes: bytes = b"", taken: Callable[[], bool] = lambda: True) -> None:
+        """Remove the device; ``taken()`` tells when the reader has ``cut_bytes`` (a pty drops
+        what is unread on close, so the cut would not happen under the reader)."""
         if self._fds is None:
             return
         if cut_bytes:
             os.write(self._fds[0], cut_bytes)
             self._cut_next = True
-            self._drained(self._fds[1])
+            done, deadline = threading.Event(), time.monotonic() + 5.0
+            while not taken() and time.monotonic() < deadline:
+                done.wait(0.002)
         self.link.unlink(missing_ok=True)
         for fd in self._fds:
             os.close(fd)
         self._fds = None
-
-    @staticmethod
-    def _drained(slave: int, timeout_s: float = 2.0) -> None:
-        """Wait until the reader took what was written (a pty drops unread bytes on close)."""
-        done = threading.Event()
-        deadline = time.monotonic() + timeout_s
-        while _unread(slave) and time.monotonic() < deadline:
-            done.wait(0.002)
 
     def write(self, data: bytes) -> None:
         if self._fds is None:
@@ -251,10 +244,6 @@ class PtyGps:
 
     def close(self) -> None:
         self.unplug()
-
-
-def _unread(fd: int) -> int:
-    return struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]
 
 
 def run_events(out: Path, speed: float, config_text: ConfigText, events: list[Event],
@@ -296,7 +285,8 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: list[Ev
         t_rel = clock.monotonic() - start_s
         gone = any(a <= t_rel < b for a, b in device_gone)
         if gone and gps.present:
-            gps.unplug(data[:data.find(b",", data.find(b",") + 1)])
+            cut = data[:data.find(b",", data.find(b",") + 1)]
+            gps.unplug(cut, lambda: daemon.nmea.buffered_bytes == len(cut))
         elif not gone and not gps.present:
             gps.plug()
         kept = data if nmea_filter is None else nmea_filter(t_rel, data)
