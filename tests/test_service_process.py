@@ -84,6 +84,26 @@ def test_ready_then_sigterm_exits_0_within_2_s(tmp_path: Path, pty_path: str,
     assert "STOPPING=1" in wait_for(sock, "STOPPING=1")
 
 
+def test_without_the_gps_device_the_service_starts_and_keeps_trying(
+        tmp_path: Path, notify_socket: tuple[socket.socket, str]) -> None:
+    sock, sock_path = notify_socket
+    config = write_config(tmp_path, str(tmp_path / "gps0"))  # not plugged in (yet)
+    env = dict(os.environ, NOTIFY_SOCKET=sock_path, WATCHDOG_USEC="2000000")
+    proc = subprocess.Popen([sys.executable, "-m", "gpsguard", "run", "--config", str(config)],
+                            env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        assert "READY=1" in wait_for(sock, "READY=1")
+        for _ in range(3):  # ~3 s: the reopen attempts at 0.5, 1.5 and 3.5 s
+            assert "WATCHDOG=1" in wait_for(sock, "WATCHDOG=1")
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=10.0)
+    finally:
+        proc.kill()
+    stderr = proc.stderr.read() if proc.stderr else ""
+    assert code == 0, stderr
+    assert stderr.count(f"GPS {tmp_path / 'gps0'} unavailable") == 1, stderr
+
+
 HARNESS = """
 import os, signal, socket, sys, threading
 sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)

@@ -139,9 +139,9 @@ class Daemon:
     def run(self) -> int:
         """Run until ``stop()``; returns the exit status."""
         self._notifier = can.Notifier(self.bus, [_BusListener(self)], timeout=0.1)
-        serial_thread = threading.Thread(target=self._read_gps, name="gps-reader", daemon=True)
-        serial_thread.start()
-        self._threads.append(serial_thread)
+        gps_thread = threading.Thread(target=self._read_gps, name="gps-reader", daemon=True)
+        gps_thread.start()
+        self._threads.append(gps_thread)
         self._restore_state()
         self.notifier.notify("READY=1")
         log.info("gpsguard running")
