@@ -192,6 +192,8 @@ def test_bad_enum_message_is_exactly_the_documented_one(tmp_path: Path) -> None:
     (MINIMAL + "[log]\nmax_bytes = 100\n", "log.max_bytes", "between 65536"),
     (MINIMAL + "[log]\nfreeze_frame_s = -1\n", "log.freeze_frame_s", "between 0 and 120"),
     (MINIMAL + '[log]\ndir = ""\n', "log.dir", "must not be empty"),
+    (MINIMAL + "[state]\nsave_interval_s = 0\n", "state.save_interval_s", "between 0.1 and 3600"),
+    (MINIMAL + '[state]\nsave_interval_s = "1m"\n', "state.save_interval_s", "must be a number"),
     (MINIMAL + "bitrate = 2000000\n", "can.bitrate", "between 5000 and 1000000"),
 ])
 def test_each_mistake_names_its_key(tmp_path: Path, text: str, key: str, reason: str) -> None:

@@ -125,18 +125,18 @@ def test_disk_full_does_not_raise_and_logging_resumes(tmp_path: Path, monkeypatc
                                                       caplog: pytest.LogCaptureFixture) -> None:
     log = FaultLog(tmp_path, 100_000, 1)
     log.write({"kind": "onset", "event_id": "before"})
-    real_write_all = faultlog._write_all
+    real_write_all = faultlog.write_all
 
     def half_then_full(fd: int, data: bytes) -> None:
         os.write(fd, data[: len(data) // 2])
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(faultlog, "_write_all", half_then_full)
+    monkeypatch.setattr(faultlog, "write_all", half_then_full)
     with caplog.at_level(logging.WARNING, logger="gpsguard.faultlog"):
         for i in range(3):
             log.write({"kind": "sample", "event_id": "during", "seq": i})
         assert not log.healthy and log.lost == 3
-        monkeypatch.setattr(faultlog, "_write_all", real_write_all)
+        monkeypatch.setattr(faultlog, "write_all", real_write_all)
         log.write({"kind": "clear", "event_id": "after"})
     assert log.healthy and log.lost == 3
     errors = [r for r in caplog.records if r.levelno == logging.ERROR]

@@ -36,8 +36,8 @@ def send_alert(codec: FrameCodec, attack: AttackType = AttackType.OVERSHOOT,
 
 def send_status(codec: FrameCodec, state: DaemonState = DaemonState.GPS_UNAVAILABLE,
                 bad_nmea: int = 17, bad_can: int = 1234, dropped: int = 9, gps_fix: bool = False,
-                alarm_latched: bool = True) -> can.Message:
-    return codec.status(state, bad_nmea, bad_can, dropped, gps_fix, alarm_latched)
+                alarm_latched: bool = True, log_lost: int = 3) -> can.Message:
+    return codec.status(state, bad_nmea, bad_can, dropped, gps_fix, alarm_latched, log_lost)
 
 
 def resent(msg: can.Message, arbitration_id: int) -> can.Message:
@@ -82,7 +82,8 @@ def test_status_round_trips() -> None:
     assert decoded.pop("CRC") == msg.data[0] == frame_crc(0x5A1, msg.data)
     assert decoded == {"COUNTER": 0, "STATE": DaemonState.GPS_UNAVAILABLE, "BAD_NMEA": 17,
                        "BAD_CAN": 1234, "DROPPED": 9, "GPS_FIX": 0, "ALARM_LATCHED": 1,
-                       "crc_ok": True}
+                       "LOG_LOST": 3, "crc_ok": True}
+    assert msg.data[7] == 3  # byte 7, as docs/can-frames.md lays it out
 
 
 def test_values_are_quantised_to_the_nearest_step() -> None:
@@ -107,8 +108,10 @@ def test_out_of_range_alert_values_saturate_instead_of_raising() -> None:
 
 def test_status_counts_saturate() -> None:
     codec = FrameCodec()
-    decoded = codec.decode(send_status(codec, bad_nmea=10**9, bad_can=4096, dropped=-1))
-    assert (decoded["BAD_NMEA"], decoded["BAD_CAN"], decoded["DROPPED"]) == (4095, 4095, 0)
+    decoded = codec.decode(send_status(codec, bad_nmea=10**9, bad_can=4096, dropped=-1,
+                                       log_lost=300))
+    assert (decoded["BAD_NMEA"], decoded["BAD_CAN"], decoded["DROPPED"], decoded["LOG_LOST"]) == \
+        (4095, 4095, 0, 255)
 
 
 def test_nan_is_refused_by_name() -> None:

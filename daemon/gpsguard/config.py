@@ -141,6 +141,8 @@ class LogConfig:
 @dataclass(frozen=True)
 class StateConfig:
     dir: Path
+    save_interval_s: float
+    """How often the adaptive state is saved while running (daemon clock seconds)."""
 
 
 @dataclass(frozen=True)
@@ -342,7 +344,8 @@ def _log(t: _Table) -> LogConfig:
 
 
 def _state(t: _Table) -> StateConfig:
-    cfg = StateConfig(dir=t.path("dir", "/var/lib/gpsguard"))
+    cfg = StateConfig(dir=t.path("dir", "/var/lib/gpsguard"),
+                      save_interval_s=t.number("save_interval_s", 60, 0.1, 3600.0))
     t.done()
     return cfg
 

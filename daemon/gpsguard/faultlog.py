@@ -98,10 +98,30 @@ def can_mapping(can_config: CanConfig) -> dict[str, Any]:
                          "positive": yaw.positive}}
 
 
-def _write_all(fd: int, data: bytes) -> None:
+def write_all(fd: int, data: bytes) -> None:
+    """``os.write`` until all of ``data`` is written (a write may be short)."""
     view = memoryview(data)
     while view:
         view = view[os.write(fd, view):]
+
+
+def make_dir(directory: Path) -> None:
+    """Create ``directory`` and any missing parents with mode 0750, whatever the umask.
+
+    A folder that already exists is left as it is: its owner (systemd's ``LogsDirectory=``,
+    an administrator) chose its mode.
+    """
+    missing = []
+    folder = Path(directory)
+    while not folder.exists():
+        missing.append(folder)
+        folder = folder.parent
+    for folder in reversed(missing):
+        try:
+            folder.mkdir(mode=DIR_MODE)
+        except FileExistsError:
+            continue
+        os.chmod(folder, DIR_MODE)
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -154,7 +174,7 @@ class FaultLog:
         self._gap = 0
 
     def _append(self, line: bytes) -> None:
-        self.directory.mkdir(mode=DIR_MODE, parents=True, exist_ok=True)
+        make_dir(self.directory)
         fd = self._open()
         try:
             size = os.fstat(fd).st_size
@@ -167,7 +187,7 @@ class FaultLog:
             if size and os.pread(fd, 1, size - 1) != b"\n":
                 line = b"\n" + line  # a torn last line (power cut): end it, keep ours whole
             try:
-                _write_all(fd, line)
+                write_all(fd, line)
                 os.fsync(fd)
             except OSError:
                 _truncate_quietly(fd, size)
@@ -363,7 +383,7 @@ class FreezeFrame:
         lines = [clean_nmea(line) for t, line in sorted(
             ((t, line) for t, line in self._lines if lo <= t <= hi), key=lambda x: x[0])]
         try:
-            self.directory.mkdir(mode=DIR_MODE, parents=True, exist_ok=True)
+            make_dir(self.directory)
             _write_atomic(self.directory / f"{event_id}.log", lambda fh: self._write_can(fh, frames))
             _write_atomic(self.directory / f"{event_id}.nmea", lambda fh: fh.writelines(lines))
         except OSError as exc:

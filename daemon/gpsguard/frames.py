@@ -166,7 +166,7 @@ class FrameCodec:
         })
 
     def status(self, state: DaemonState, bad_nmea: int, bad_can: int, dropped: int,
-               gps_fix: bool, alarm_latched: bool) -> can.Message:
+               gps_fix: bool, alarm_latched: bool, log_lost: int = 0) -> can.Message:
         """GPSGUARD_STATUS: the counts since start saturate at their field's maximum."""
         return self._protected(STATUS, {
             "STATE": int(state),
@@ -175,6 +175,7 @@ class FrameCodec:
             "DROPPED": dropped,
             "GPS_FIX": int(gps_fix),
             "ALARM_LATCHED": int(alarm_latched),
+            "LOG_LOST": log_lost,
         })
 
     def speed_frame(self, speed_kmh: float) -> can.Message:

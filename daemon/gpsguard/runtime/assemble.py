@@ -59,7 +59,8 @@ def build_daemon(config: Config, bus: can.BusABC, serial: SerialPort, clock: Clo
     recorder = FaultRecorder(config, model.identity, calibration_path, monitor, clock.wall)
     watchdog_s = int(watchdog_usec) / 1e6 / 2.0 if watchdog_usec else None
     schedule = Schedule(alert_period_s=1.0 / config.output.alert_rate_hz,
-                        watchdog_period_s=watchdog_s)
+                        watchdog_period_s=watchdog_s,
+                        state_period_s=config.state.save_interval_s)
     store = StateStore(config.state.dir, {"model_identity": model.identity,
                                           "calibration_sha256":
                                           file_identity(calibration_path)["sha256"],

@@ -31,6 +31,11 @@ class FaultRecorder:
         self.mapping = can_mapping(config.can)
         self._last_sample_s = -math.inf
 
+    @property
+    def lost(self) -> int:
+        """Fault-log records and freeze frames that could not be written (STATUS LOG_LOST)."""
+        return self.log.lost + self.freeze.lost
+
     def on_can(self, msg: can.Message, t_s: float) -> None:
         self.freeze.add_can(msg, t_s)
 

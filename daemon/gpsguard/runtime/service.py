@@ -63,6 +63,11 @@ class Recorder(Protocol):
 
     def close(self) -> None: ...
 
+    @property
+    def lost(self) -> int:
+        """Records and freeze frames that could not be written so far (disk full)."""
+        ...
+
 
 @dataclass
 class Counters:
@@ -293,7 +298,7 @@ class Daemon:
         return self.codec.status(self.states.state, self.nmea.stats.bad_sentences,
                                  self.decoder.bad_total, self.counters.dropped,
                                  self.states.gps_fix(self.clock.monotonic()),
-                                 self.states.event is not None)
+                                 self.states.event is not None, self.recorder.lost)
 
     def _send(self, msg: can.Message) -> None:
         try:

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from gpsguard.faultlog import FILE_MODE, make_dir, write_all
+
 log = logging.getLogger("gpsguard.state")
 STATE_FORMAT = "gpsguard-adaptive-state-1"
 FILE_NAME = "adaptive_state.json"
@@ -55,10 +57,11 @@ class StateStore:
                "sigma_m": state.sigma_m, **self.identity}
         tmp = self.path.with_suffix(".tmp")
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o640)
+            make_dir(self.path.parent)
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, FILE_MODE)
             try:
-                os.write(fd, (json.dumps(doc, sort_keys=True) + "\n").encode())
+                os.fchmod(fd, FILE_MODE)  # whatever the umask
+                write_all(fd, (json.dumps(doc, sort_keys=True) + "\n").encode())
                 os.fsync(fd)
             finally:
                 os.close(fd)
