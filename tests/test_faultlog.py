@@ -123,7 +123,8 @@ def test_file_mode_is_0640_whatever_the_umask(tmp_path: Path) -> None:
 
 def test_disk_full_does_not_raise_and_logging_resumes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                       caplog: pytest.LogCaptureFixture) -> None:
-    log = FaultLog(tmp_path, 100_000, 1)
+    now = [0.0]
+    log = FaultLog(tmp_path, 100_000, 1, clock=lambda: now[0])
     log.write({"kind": "onset", "event_id": "before"})
     real_write_all = faultlog.write_all
 
@@ -137,6 +138,7 @@ def test_disk_full_does_not_raise_and_logging_resumes(tmp_path: Path, monkeypatc
             log.write({"kind": "sample", "event_id": "during", "seq": i})
         assert not log.healthy and log.lost == 3
         monkeypatch.setattr(faultlog, "write_all", real_write_all)
+        now[0] = faultlog.SETTLE_S
         log.write({"kind": "clear", "event_id": "after"})
     assert log.healthy and log.lost == 3
     errors = [r for r in caplog.records if r.levelno == logging.ERROR]
@@ -146,6 +148,34 @@ def test_disk_full_does_not_raise_and_logging_resumes(tmp_path: Path, monkeypatc
     assert contents.unreadable == 0  # the half-written lines were taken back
     assert [r["event_id"] for r in contents.records] == ["before", "after"]
     assert contents.records[1]["records_lost_before"] == 3
+
+
+def test_a_disk_hovering_at_full_is_one_outage_said_once(tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch,
+                                                         caplog: pytest.LogCaptureFixture) -> None:
+    now = [0.0]
+    log = FaultLog(tmp_path, 100_000, 1, clock=lambda: now[0])
+    real_write_all = faultlog.write_all
+    fits = iter([False, False, True, False, True, True, False, False] + [True] * 30)
+
+    def sometimes_full(fd: int, data: bytes) -> None:
+        if not next(fits):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real_write_all(fd, data)
+
+    monkeypatch.setattr(faultlog, "write_all", sometimes_full)
+    with caplog.at_level(logging.WARNING, logger="gpsguard.faultlog"):
+        for i in range(38):
+            now[0] = i * 1.0  # one record a second
+            log.write({"kind": "sample", "event_id": "e", "seq": i})
+    messages = [r.getMessage() for r in caplog.records]
+    assert len(messages) == 2, messages
+    assert "write failed" in messages[0] and "after 5 lost records" in messages[1]
+    assert caplog.records[1].created >= caplog.records[0].created
+    written = read_log(tmp_path).records
+    assert len(written) == 38 - 5 and log.lost == 5
+    assert sum(r.get("records_lost_before", 0) for r in written) == 5
+    assert [r["seq"] for r in written if "records_lost_before" in r] == [2, 4, 8]
 
 
 @contextlib.contextmanager
@@ -430,6 +460,19 @@ def test_faults_list(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     assert out[1].split() == [event_id, "2026-12-13T08:00:10.000Z", "turn_by_turn", "6.50", "2.5", "s"]
     assert out[2].split() == ["20261213T090000Z-0000", "2026-12-13T09:00:00.000Z", "small_bias",
                               "1.20", "open"]
+
+
+def test_faults_list_after_a_power_cut_skips_the_torn_last_line_and_says_so(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    event_id = write_event_log(tmp_path)
+    whole = read_log(tmp_path).records
+    with open(tmp_path / "faults.jsonl", "ab") as fh:  # a write the power cut tore
+        fh.write(b'{"event_id": "20261213T090001Z-0000", "kind": "sam')
+    assert run_faults(["list", "--dir", str(tmp_path)]) == 0
+    captured = capsys.readouterr()
+    assert captured.err.strip() == f"gpsguard faults: skipped 1 unreadable line(s) in {tmp_path}"
+    assert event_id in captured.out and "small_bias" in captured.out
+    assert read_log(tmp_path).records == whole  # every complete record before it
 
 
 def test_faults_show(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

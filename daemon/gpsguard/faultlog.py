@@ -22,6 +22,7 @@ import numbers
 import os
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,8 @@ LOG_NAME = "faults.jsonl"
 FREEZE_DIR = "freeze"
 FILE_MODE = 0o640
 DIR_MODE = 0o750
+SETTLE_S = 10.0
+"""Seconds of successful writes after the last failure before an outage is over."""
 
 logger = logging.getLogger(__name__)
 
@@ -137,22 +140,33 @@ class FaultLog:
 
     ``faults.jsonl`` is the newest file, ``faults.jsonl.1`` … ``.<backups>`` the older ones.
     ``healthy`` is False while writes fail; ``lost`` counts the records lost so far.
+
+    An outage (disk full, I/O errors) is said once: one error when it begins, one warning
+    when writes have gone through for ``settle_s`` seconds of ``clock`` after the last
+    failure, with the number of records lost. A disk hovering at full, where some records
+    still fit and others do not, is one outage, not a line per record.
     """
 
-    def __init__(self, directory: Path, max_bytes: int, backups: int) -> None:
+    def __init__(self, directory: Path, max_bytes: int, backups: int,
+                 clock: Callable[[], float] = time.monotonic, settle_s: float = SETTLE_S) -> None:
         if max_bytes <= 0 or backups < 1:
             raise ValueError("max_bytes must be positive and backups at least 1")
         self.directory = Path(directory)
         self.path = self.directory / LOG_NAME
         self.max_bytes = max_bytes
         self.backups = backups
+        self.clock = clock
+        self.settle_s = settle_s
         self.healthy = True
         self.lost = 0
         self._gap = 0
+        self._outage: tuple[float, int] | None = None
+        """(time of the last failure, records lost) while an outage is announced."""
 
     def write(self, record: dict[str, Any]) -> None:
         """Append ``record`` durably; never raises OSError (see ``healthy`` and ``lost``).
 
+        The first record written after lost ones carries ``records_lost_before``.
         Raises TypeError for values that are not JSON data: that is a bug, not an I/O fault.
         """
         if self._gap:
@@ -163,15 +177,18 @@ class FaultLog:
         except OSError as exc:
             self.lost += 1
             self._gap += 1
-            if self.healthy:
+            if self._outage is None:
                 logger.error("fault log %s: write failed (%s); records are lost until it recovers",
                              self.path, os.strerror(exc.errno) if exc.errno else exc)
+            self._outage = (self.clock(), (self._outage or (0.0, 0))[1] + 1)
             self.healthy = False
             return
-        if not self.healthy:
-            logger.warning("fault log %s: writing again after %d lost records", self.path, self._gap)
         self.healthy = True
         self._gap = 0
+        if self._outage is not None and self.clock() - self._outage[0] >= self.settle_s:
+            logger.warning("fault log %s: writing again after %d lost records", self.path,
+                           self._outage[1])
+            self._outage = None
 
     def _append(self, line: bytes) -> None:
         make_dir(self.directory)

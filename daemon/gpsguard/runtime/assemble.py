@@ -56,7 +56,8 @@ def build_daemon(config: Config, bus: can.BusABC, serial: SerialPort, clock: Clo
     pipeline = LivePipeline(monitor, model, config.can.speed.stale_after_s,
                             config.can.yaw_rate.stale_after_s, config.gps.latency_s)
     codec = FrameCodec(None, config.output.alert_id, config.output.status_id)
-    recorder = FaultRecorder(config, model.identity, calibration_path, monitor, clock.wall)
+    recorder = FaultRecorder(config, model.identity, calibration_path, monitor, clock.wall,
+                             clock.monotonic)
     watchdog_s = int(watchdog_usec) / 1e6 / 2.0 if watchdog_usec else None
     schedule = Schedule(alert_period_s=1.0 / config.output.alert_rate_hz,
                         watchdog_period_s=watchdog_s,

@@ -4,6 +4,7 @@ during an event, and a freeze frame of raw CAN and NMEA around each onset."""
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -20,11 +21,13 @@ SAMPLE_PERIOD_S = 0.1
 
 class FaultRecorder:
     def __init__(self, config: Config, model_identity: str, calibration_path: Path,
-                 monitor: Monitor, wall_clock: Callable[[], float]) -> None:
+                 monitor: Monitor, wall_clock: Callable[[], float],
+                 monotonic: Callable[[], float] = time.monotonic) -> None:
         self.config = config
         self.wall_clock = wall_clock
         self.monitor = monitor
-        self.log = FaultLog(Path(config.log.dir), config.log.max_bytes, config.log.backups)
+        self.log = FaultLog(Path(config.log.dir), config.log.max_bytes, config.log.backups,
+                            monotonic)
         self.freeze = FreezeFrame(Path(config.log.dir), config.log.freeze_frame_s)
         self.identity = {"model_identity": model_identity,
                          "calibration": file_identity(calibration_path)}

@@ -57,18 +57,26 @@ class OffsetTracker:
 
 
 class UtcTracker(OffsetTracker):
-    """GPS UTC time of day → daemon clock, unwrapping midnight."""
+    """GPS UTC time of day → daemon clock, unwrapping midnight.
+
+    A day with a leap second ends 23:59:60.x, so its midnight is one second later: the
+    unwrapped time keeps counting the receiver's seconds through it without a step.
+    """
 
     def __init__(self, window: int = 50, jump_s: float = 1.0, persist: int = 50) -> None:
         super().__init__(window, jump_s, persist)
         self._day_base = 0.0
         self._last_utc: float | None = None
+        self._leap_second = False
         self.utc_s = 0.0
         """The last epoch's UTC time, unwrapped across midnights (seconds)."""
 
     def map(self, utc_time_of_day_s: float, receive_s: float) -> float:
         if self._last_utc is not None and utc_time_of_day_s < self._last_utc - DAY_S / 2:
-            self._day_base += DAY_S  # midnight
+            self._day_base += DAY_S + (1.0 if self._leap_second else 0.0)  # midnight
+            self._leap_second = False
+        if utc_time_of_day_s >= DAY_S:
+            self._leap_second = True  # 23:59:60
         self._last_utc = utc_time_of_day_s
         self.utc_s = self._day_base + utc_time_of_day_s
         return self.update(self.utc_s, receive_s)
