@@ -100,6 +100,24 @@ def test_utc_tracker_counts_the_leap_second_into_the_day() -> None:
     assert tracker.resets == 0
 
 
+def test_a_late_delivery_does_not_move_the_mapping_but_a_clock_step_does() -> None:
+    from gpsguard.runtime.timebase import OffsetTracker
+
+    tracker = OffsetTracker()
+    wall0 = 1_800_000_000.0  # SocketCAN stamps: wall clock; receipt: monotonic
+    mapped = [tracker.update(wall0 + k * 0.01, 50.0 + k * 0.01 + 0.002) for k in range(100)]
+    assert mapped[-1] == pytest.approx(50.0 + 0.99 + 0.002)
+    # five frames delivered 2 s late (a stalled machine): still placed at their stamps' time
+    late = [tracker.update(wall0 + 1.0 + k * 0.01, 53.0 + k * 0.01) for k in range(5)]
+    assert late[0] == pytest.approx(51.002) and tracker.resets == 0
+    # the wall clock is set back an hour (NTP, an operator): the very next frame re-maps
+    stepped = tracker.update(wall0 - 3600.0 + 1.06, 51.062)
+    assert tracker.resets == 1 and stepped == pytest.approx(51.062)
+    # and forward two hours
+    forward = tracker.update(wall0 + 7200.0 + 1.07, 51.072)
+    assert tracker.resets == 2 and forward == pytest.approx(51.072)
+
+
 class SteppedWall(can.BusABC):
     """The sender's bus, with CAN stamps taken from a wall clock that is stepped."""
 
@@ -154,3 +172,57 @@ def test_week_rollover_leap_second_and_wall_clock_steps_raise_no_alarm(
     assert not any(s["ACTIVE"] for _, s in result.capture.alerts)
     assert result.false_alarms == 0
     assert not any((tmp_path / "faults").glob("faults.jsonl*"))  # nothing to log
+
+
+def straight_drive_with_utc(utc_of: Any, seconds: float = 90.0, step_at_s: float = 1e9,
+                            step_m: float = 0.0) -> list[Any]:
+    """A car driving east at 15 m/s, CAN at 100 Hz, GPS at 10 Hz whose UTC label for true
+    time t is ``utc_of(t)``; returns (true time, verdict) for every judged epoch."""
+    from gpsguard.artifacts import bundled_path, load_calibration, load_model
+    from gpsguard.core.detector import Detector
+    from gpsguard.core.geo import LocalFrame
+    from gpsguard.core.monitor import GPSGUARD, Monitor
+    from gpsguard.nmea import GpsEpoch
+    from gpsguard.runtime.pipeline import LivePipeline
+
+    model = load_model(bundled_path("model.npz"))
+    pipeline = LivePipeline(Monitor(Detector(load_calibration(bundled_path("calibration.json"),
+                                                              model)), config=GPSGUARD),
+                            model, 0.25, 0.25)
+    frame = LocalFrame(37.4, -122.0)
+    out = []
+    for i in range(int(seconds * 100)):
+        t = i * 0.01
+        pipeline.on_speed(t, 15.0 * 1.0175)  # the speedometer over-reads, as in training
+        pipeline.on_yaw_rate(t, 0.0)
+        if i % 10 == 5 and i > 10:
+            fix_t = t - 0.05
+            lat, lon = frame.to_lat_lon(15.0 * fix_t + (step_m if fix_t >= step_at_s else 0.0), 0.0)
+            utc = utc_of(fix_t)
+            result = pipeline.on_gps(GpsEpoch(
+                utc_time_s=utc % 86_400.0, utc_date=None, valid=True, lat_deg=float(lat),
+                lon_deg=float(lon), speed_mps=None, course_deg=None, satellites=12, hdop=0.8,
+                fix_quality=1, sentence_types=("GGA", "RMC"), receive_s=t, raw_lines=()))
+            if result is not None and result.verdict is not None:
+                out.append((fix_t, result.verdict))
+    return out
+
+
+UTC0 = 43_200.0
+
+
+@pytest.mark.parametrize(("name", "utc_of"), [
+    ("steady", lambda t: UTC0 + t),
+    # a receiver (or a spoofer) that jumps two hours ahead at 30 s and comes back at 31 s
+    ("ahead for a second", lambda t: UTC0 + t + (7_200.0 if 30.0 <= t < 31.0 else 0.0)),
+    # one that steps back an hour and stays there (a receiver reset to a stale time)
+    ("an hour back", lambda t: UTC0 + t - (3_600.0 if t >= 30.0 else 0.0)),
+])
+def test_a_utc_jump_neither_alarms_nor_blinds_the_detector(name: str, utc_of: Any) -> None:
+    verdicts = straight_drive_with_utc(utc_of, step_at_s=60.0, step_m=3.0)
+    assert not any(v.anomalous for t, v in verdicts if t < 60.0), name
+    # judging resumes: every second after the jump has verdicts again
+    seconds_judged = {int(t) for t, _ in verdicts}
+    assert set(range(35, 60)) <= seconds_judged, name
+    # and a 3 m position jump at 60 s is still caught
+    assert any(v.anomalous for t, v in verdicts if 60.0 <= t < 61.5), name

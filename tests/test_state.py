@@ -54,3 +54,29 @@ def test_a_refused_write_does_not_raise(tmp_path: Path) -> None:
     store = StateStore(blocker, IDENTITY)
     assert store.save(AdaptiveState(3, 0.1, 0.1)) is False
     assert store.failures == 1
+
+
+def test_a_save_is_durable_before_it_replaces_the_old_file(tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """What a power cut (not just a kill) needs: data fsync'd, then the rename, then the folder."""
+    import os
+
+    from gpsguard.runtime import state
+
+    calls: list[str] = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd: int) -> None:
+        calls.append("fsync folder" if os.path.isdir(f"/proc/self/fd/{fd}") else
+                     f"fsync file {os.fstat(fd).st_size} bytes")
+        real_fsync(fd)
+
+    def replace(src: str, dst: str) -> None:
+        calls.append("rename")
+        real_replace(src, dst)
+
+    monkeypatch.setattr(state.os, "fsync", fsync)
+    monkeypatch.setattr(state.os, "replace", replace)
+    StateStore(tmp_path, IDENTITY).save(AdaptiveState(100, 0.05, 0.02))
+    size = (tmp_path / FILE_NAME).stat().st_size
+    assert calls == [f"fsync file {size} bytes", "rename", "fsync folder"]

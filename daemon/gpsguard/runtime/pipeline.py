@@ -67,6 +67,8 @@ class LivePipeline:
         self._last_utc_s: float | None = None
         self.dropped_epochs = 0
         self.decimated_epochs = 0
+        self.utc_jumps = 0
+        """Epochs whose UTC was more than MAX_STEPS steps behind the previous one's."""
 
     def on_speed(self, t_s: float, speed_mps: float) -> None:
         self.speed.append(t_s, speed_mps)
@@ -98,15 +100,18 @@ class LivePipeline:
         # the interval comes from the receiver's own clock (exact); the mapping onto the
         # daemon clock only places the CAN window, so a late delivery never stretches it
         elapsed = utc_s - self._last_utc_s
-        if elapsed <= 0.0:
+        if -MAX_STEPS * STEP_S <= elapsed <= 0.0:
             self.dropped_epochs += 1  # a repeated or out-of-order epoch
             return None
-        if elapsed < STEP_S - DECIMATE_TOLERANCE_S:
+        if 0.0 < elapsed < STEP_S - DECIMATE_TOLERANCE_S:
             self.decimated_epochs += 1  # a receiver faster than 10 Hz: every other one
             return None
         steps = int(round(elapsed / STEP_S))
         self._last_utc_s = utc_s
-        if steps > MAX_STEPS:
+        if not 0 < steps <= MAX_STEPS:
+            # a GPS gap, or the receiver's clock jumped (a reset; a spoofer). Backwards too:
+            # waiting for UTC to pass the old time again would blind the detector for that long
+            self.utc_jumps += elapsed < 0.0
             self.monitor.sensors_lost()
             steps = 1
         return self._run_steps(t_fix - steps * STEP_S, t_fix, steps, fix)

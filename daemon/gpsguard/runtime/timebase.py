@@ -7,8 +7,10 @@ is the closest to the true one, so jitter in delivery does not move the mapping.
 of the source clock (a wall-clock change, a leap second, a receiver restart) shows up as
 an offset far from the estimate and restarts it, so no interval is ever taken from a
 clock that jumped. An offset far *below* the estimate can only be a jump and restarts at
-once; one far above is usually a late delivery (a busy machine), so it restarts only when
-it persists for ``persist`` observations in a row.
+once, and so does a source time that went backwards by more than ``jump_s`` (a late
+delivery never makes the source run backwards); any other offset far above is usually a
+late delivery (a busy machine), so it restarts only when it persists for ``persist``
+observations in a row.
 """
 
 from __future__ import annotations
@@ -29,11 +31,14 @@ class OffsetTracker:
         self._late: list[float] = []
         self.offset_s: float | None = None
         self.resets = 0
+        self._last_source_s: float | None = None
 
     def update(self, source_s: float, receive_s: float) -> float:
         """Fold in one observation; returns the source time mapped onto the receive clock."""
         observed = receive_s - source_s
-        if self.offset_s is not None and observed < self.offset_s - self.jump_s:
+        went_back = self._last_source_s is not None and source_s < self._last_source_s - self.jump_s
+        self._last_source_s = source_s
+        if self.offset_s is not None and (observed < self.offset_s - self.jump_s or went_back):
             self._restart()
         elif self.offset_s is not None and observed > self.offset_s + self.jump_s:
             self._late.append(observed)
