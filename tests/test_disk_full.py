@@ -1,8 +1,9 @@
 """The log folder fills up mid-attack: detection and alerts go on, it is said once, counted
 in STATUS, and logging resumes — with the gap recorded — when space returns.
 
-The log folder is a real 256 KiB tmpfs (root; CI runs as root). Where mounting is not
-permitted the same scenario runs with ENOSPC injected at the file-write boundary instead
+The log folder is a real 1 MiB tmpfs (root; CI runs as root), room for the log and a freeze
+frame once the filler is gone. Where mounting is not permitted the same scenario runs with
+ENOSPC injected at the file-write boundary instead
 (``faultlog.write_all`` and the freeze frames' atomic write), and says so.
 """
 
@@ -36,10 +37,10 @@ FULL_FROM_S, FULL_UNTIL_S = 10.0, 40.0
 
 @contextlib.contextmanager
 def log_folder(folder: Path) -> Iterator[bool]:
-    """A 256 KiB tmpfs at ``folder`` (yields True), or a plain folder (yields False)."""
+    """A 1 MiB tmpfs at ``folder`` (yields True), or a plain folder (yields False)."""
     folder.mkdir()
     mounted = os.geteuid() == 0 and shutil.which("mount") is not None and subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=256k,mode=0750", "tmpfs", str(folder)],
+        ["mount", "-t", "tmpfs", "-o", "size=1m,mode=0750", "tmpfs", str(folder)],
         capture_output=True).returncode == 0
     try:
         yield mounted
@@ -118,7 +119,7 @@ def test_a_full_log_disk_costs_records_but_never_an_alert(tmp_path: Path,
                                 announce=False)
         contents = read_log(tmp_path / "faults")
         folder_files = sorted(p.name for p in (tmp_path / "faults").iterdir())
-    print(f"disk full by {'a real 256 KiB tmpfs' if real else 'injected ENOSPC'}"
+    print(f"disk full by {'a real 1 MiB tmpfs' if real else 'injected ENOSPC'}"
           f" (filler {disk.filled_bytes} bytes)")
     # detection went on: the attack that began while the disk was full was alerted
     onsets = [t - result.start_s for t, _ in result.capture.onsets()]
