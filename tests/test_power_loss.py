@@ -24,7 +24,7 @@ import can
 import pytest
 
 from gpsguard.faultlog import read_log
-from gpsguard.runtime.state import FILE_NAME, AdaptiveState, StateStore
+from gpsguard.runtime.state import AdaptiveState, StateStore
 
 CHILD = Path(__file__).resolve().parent / "power_loss_child.py"
 SPEED = 5.0
@@ -75,9 +75,14 @@ class Child:
             time.sleep(0.05)
 
 
-def state_identity(out: Path) -> dict[str, object]:
-    doc = json.loads((out / "state" / FILE_NAME).read_text())
-    return {k: doc[k] for k in ("model_identity", "calibration_sha256", "mode")}
+def state_identity() -> dict[str, object]:
+    """What the daemon's bundled model and calibration stamp on their state file."""
+    from gpsguard.artifacts import bundled_path, load_model
+    from gpsguard.faultlog import file_identity
+
+    return {"model_identity": load_model(bundled_path("model.npz")).identity,
+            "calibration_sha256": file_identity(bundled_path("calibration.json"))["sha256"],
+            "mode": "gpsguard"}
 
 
 @pytest.mark.slow
@@ -107,7 +112,7 @@ def test_kill_9_mid_attack_loses_no_written_record_and_never_tears_the_state(tmp
         for path in (log_dir / "freeze").glob("*.log"):
             list(can.LogReader(str(path)))  # complete: an atomic rename, never half a file
         # the state file is whole: the last save reported, or the one after it
-        state = StateStore(state_dir, state_identity(out)).load()
+        state = StateStore(state_dir, state_identity()).load()
         assert state is not None, f"run {run}: the state file does not load"
         assert child.saved, f"run {run}: no state was saved"
         last = child.saved[-1]
