@@ -141,9 +141,9 @@ class FaultLog:
     ``faults.jsonl`` is the newest file, ``faults.jsonl.1`` … ``.<backups>`` the older ones.
     ``healthy`` is False while writes fail; ``lost`` counts the records lost so far.
 
-    An outage (disk full, I/O errors) is said once: one error when it begins, one warning
-    when writes have gone through for ``settle_s`` seconds of ``clock`` after the last
-    failure, with the number of records lost. A disk hovering at full, where some records
+    An outage (disk full, I/O errors) is said once: one error when it begins, and one
+    warning with the number of records lost from the first write that succeeds ``settle_s``
+    or more seconds of ``clock`` after the last failure. A disk hovering at full, where some records
     still fit and others do not, is one outage, not a line per record.
     """
 
