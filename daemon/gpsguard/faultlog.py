@@ -22,6 +22,7 @@ import numbers
 import os
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,8 @@ LOG_NAME = "faults.jsonl"
 FREEZE_DIR = "freeze"
 FILE_MODE = 0o640
 DIR_MODE = 0o750
+SETTLE_S = 10.0
+"""Seconds of successful writes after the last failure before an outage is over."""
 
 logger = logging.getLogger(__name__)
 
@@ -98,10 +101,30 @@ def can_mapping(can_config: CanConfig) -> dict[str, Any]:
                          "positive": yaw.positive}}
 
 
-def _write_all(fd: int, data: bytes) -> None:
+def write_all(fd: int, data: bytes) -> None:
+    """``os.write`` until all of ``data`` is written (a write may be short)."""
     view = memoryview(data)
     while view:
         view = view[os.write(fd, view):]
+
+
+def make_dir(directory: Path) -> None:
+    """Create ``directory`` and any missing parents with mode 0750, whatever the umask.
+
+    A folder that already exists is left as it is: its owner (systemd's ``LogsDirectory=``,
+    an administrator) chose its mode.
+    """
+    missing = []
+    folder = Path(directory)
+    while not folder.exists():
+        missing.append(folder)
+        folder = folder.parent
+    for folder in reversed(missing):
+        try:
+            folder.mkdir(mode=DIR_MODE)
+        except FileExistsError:
+            continue
+        os.chmod(folder, DIR_MODE)
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -117,22 +140,33 @@ class FaultLog:
 
     ``faults.jsonl`` is the newest file, ``faults.jsonl.1`` … ``.<backups>`` the older ones.
     ``healthy`` is False while writes fail; ``lost`` counts the records lost so far.
+
+    An outage (disk full, I/O errors) is said once: one error when it begins, and one
+    warning with the number of records lost from the first write that succeeds ``settle_s``
+    or more seconds of ``clock`` after the last failure. A disk hovering at full, where some records
+    still fit and others do not, is one outage, not a line per record.
     """
 
-    def __init__(self, directory: Path, max_bytes: int, backups: int) -> None:
+    def __init__(self, directory: Path, max_bytes: int, backups: int,
+                 clock: Callable[[], float] = time.monotonic, settle_s: float = SETTLE_S) -> None:
         if max_bytes <= 0 or backups < 1:
             raise ValueError("max_bytes must be positive and backups at least 1")
         self.directory = Path(directory)
         self.path = self.directory / LOG_NAME
         self.max_bytes = max_bytes
         self.backups = backups
+        self.clock = clock
+        self.settle_s = settle_s
         self.healthy = True
         self.lost = 0
         self._gap = 0
+        self._outage: tuple[float, int] | None = None
+        """(time of the last failure, records lost) while an outage is announced."""
 
     def write(self, record: dict[str, Any]) -> None:
         """Append ``record`` durably; never raises OSError (see ``healthy`` and ``lost``).
 
+        The first record written after lost ones carries ``records_lost_before``.
         Raises TypeError for values that are not JSON data: that is a bug, not an I/O fault.
         """
         if self._gap:
@@ -143,18 +177,21 @@ class FaultLog:
         except OSError as exc:
             self.lost += 1
             self._gap += 1
-            if self.healthy:
+            if self._outage is None:
                 logger.error("fault log %s: write failed (%s); records are lost until it recovers",
                              self.path, os.strerror(exc.errno) if exc.errno else exc)
+            self._outage = (self.clock(), (self._outage or (0.0, 0))[1] + 1)
             self.healthy = False
             return
-        if not self.healthy:
-            logger.warning("fault log %s: writing again after %d lost records", self.path, self._gap)
         self.healthy = True
         self._gap = 0
+        if self._outage is not None and self.clock() - self._outage[0] >= self.settle_s:
+            logger.warning("fault log %s: writing again after %d lost records", self.path,
+                           self._outage[1])
+            self._outage = None
 
     def _append(self, line: bytes) -> None:
-        self.directory.mkdir(mode=DIR_MODE, parents=True, exist_ok=True)
+        make_dir(self.directory)
         fd = self._open()
         try:
             size = os.fstat(fd).st_size
@@ -167,7 +204,7 @@ class FaultLog:
             if size and os.pread(fd, 1, size - 1) != b"\n":
                 line = b"\n" + line  # a torn last line (power cut): end it, keep ours whole
             try:
-                _write_all(fd, line)
+                write_all(fd, line)
                 os.fsync(fd)
             except OSError:
                 _truncate_quietly(fd, size)
@@ -363,7 +400,7 @@ class FreezeFrame:
         lines = [clean_nmea(line) for t, line in sorted(
             ((t, line) for t, line in self._lines if lo <= t <= hi), key=lambda x: x[0])]
         try:
-            self.directory.mkdir(mode=DIR_MODE, parents=True, exist_ok=True)
+            make_dir(self.directory)
             _write_atomic(self.directory / f"{event_id}.log", lambda fh: self._write_can(fh, frames))
             _write_atomic(self.directory / f"{event_id}.nmea", lambda fh: fh.writelines(lines))
         except OSError as exc:

@@ -4,6 +4,7 @@ during an event, and a freeze frame of raw CAN and NMEA around each onset."""
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -20,16 +21,23 @@ SAMPLE_PERIOD_S = 0.1
 
 class FaultRecorder:
     def __init__(self, config: Config, model_identity: str, calibration_path: Path,
-                 monitor: Monitor, wall_clock: Callable[[], float]) -> None:
+                 monitor: Monitor, wall_clock: Callable[[], float],
+                 monotonic: Callable[[], float] = time.monotonic) -> None:
         self.config = config
         self.wall_clock = wall_clock
         self.monitor = monitor
-        self.log = FaultLog(Path(config.log.dir), config.log.max_bytes, config.log.backups)
+        self.log = FaultLog(Path(config.log.dir), config.log.max_bytes, config.log.backups,
+                            monotonic)
         self.freeze = FreezeFrame(Path(config.log.dir), config.log.freeze_frame_s)
         self.identity = {"model_identity": model_identity,
                          "calibration": file_identity(calibration_path)}
         self.mapping = can_mapping(config.can)
         self._last_sample_s = -math.inf
+
+    @property
+    def lost(self) -> int:
+        """Fault-log records and freeze frames that could not be written (STATUS LOG_LOST)."""
+        return self.log.lost + self.freeze.lost
 
     def on_can(self, msg: can.Message, t_s: float) -> None:
         self.freeze.add_can(msg, t_s)
