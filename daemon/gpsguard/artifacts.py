@@ -9,6 +9,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import zipfile
+import zlib
 from dataclasses import asdict, fields
 from importlib import resources
 from pathlib import Path
@@ -20,6 +22,8 @@ from gpsguard.core.detector import Calibration
 from gpsguard.core.predictor import DeadReckoningPredictor, MlpPredictor, ModelFileError, Predictor
 
 CALIBRATION_FORMAT = "gpsguard-calibration-1"
+MAX_N0 = 2**53
+"""The adaptive detector's starting count must stay exact as a float (Welford's update)."""
 
 
 class CalibrationFileError(ValueError):
@@ -32,10 +36,15 @@ def bundled_path(name: str) -> Path:
 
 
 def load_model(path: str | Path) -> MlpPredictor:
+    """An MLP from a .npz of plain arrays: never unpickled; any unreadable file → ModelFileError."""
     try:
-        with np.load(path, allow_pickle=False) as npz:
+        loaded = np.load(path, allow_pickle=False)
+        if not isinstance(loaded, np.lib.npyio.NpzFile):
+            raise ValueError(f"a single .npy array ({type(loaded).__name__}), not an .npz archive")
+        with loaded as npz:
             arrays = {k: npz[k] for k in npz.files}
-    except (OSError, ValueError) as exc:
+    # a truncated or corrupted archive raises BadZipFile, EOFError or zlib.error, not OSError
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise ModelFileError(f"{path}: cannot read model file: {exc}") from exc
     return MlpPredictor.from_arrays(arrays, str(path))
 
@@ -68,11 +77,15 @@ def save_calibration(document: dict[str, Any], path: str | Path) -> None:
 
 def load_calibration_document(path: str | Path) -> dict[str, Any]:
     try:
-        document = json.loads(Path(path).read_text())
+        document = json.loads(Path(path).read_text(encoding="utf-8"))
     except OSError as exc:
         raise CalibrationFileError(f"{path}: cannot read calibration: {exc}") from exc
     except json.JSONDecodeError as exc:
         raise CalibrationFileError(f"{path}: not JSON (line {exc.lineno}): {exc.msg}") from exc
+    except UnicodeDecodeError as exc:
+        raise CalibrationFileError(f"{path}: not JSON: not UTF-8 ({exc.reason})") from exc
+    except ValueError as exc:  # e.g. an integer literal longer than Python converts
+        raise CalibrationFileError(f"{path}: not JSON: {exc}") from exc
     if not isinstance(document, dict) or document.get("format") != CALIBRATION_FORMAT:
         raise CalibrationFileError(f"{path}: 'format' must be {CALIBRATION_FORMAT!r}")
     return document
@@ -85,6 +98,9 @@ def load_calibration(path: str | Path, predictor: Predictor) -> Calibration:
     if not isinstance(sections, dict) or predictor.name not in sections:
         raise CalibrationFileError(f"{path}: no 'predictors.{predictor.name}' section")
     section = sections[predictor.name]
+    if not isinstance(section, dict):
+        raise CalibrationFileError(f"{path}: 'predictors.{predictor.name}' must be an object, "
+                                   f"got {section!r}")
     identity = getattr(predictor, "identity", None)
     if section.get("predictor_identity") not in (None, identity):
         raise CalibrationFileError(
@@ -101,16 +117,36 @@ def calibration_from_dict(section: dict[str, Any], where: str) -> Calibration:
                 continue
             raise CalibrationFileError(f"{where}: missing '{f.name}'")
         value = section[f.name]
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise CalibrationFileError(f"{where}.{f.name}: must be a finite number, got {value!r}")
-        values[f.name] = int(value) if f.name == "n0" else float(value)
+        if f.name == "n0":
+            if isinstance(value, bool) or not isinstance(value, int) or not 2 <= value <= MAX_N0:
+                raise CalibrationFileError(f"{where}.n0: must be an integer from 2 to {MAX_N0}, "
+                                           f"got {value!r}")
+        else:
+            value = _finite(value)
+            if value is None:
+                raise CalibrationFileError(f"{where}.{f.name}: must be a finite number, "
+                                           f"got {section[f.name]!r}")
+        values[f.name] = value
     cal = Calibration(**values)
-    for key in ("displacement_threshold_m", "speed_threshold_mps", "sigma0_m", "epsilon_sigmas"):
-        if getattr(cal, key) <= 0:
+    for key in ("displacement_threshold_m", "speed_threshold_mps", "sigma0_m", "epsilon_sigmas",
+                "standstill_threshold_m"):
+        if not getattr(cal, key) > 0:
             raise CalibrationFileError(f"{where}.{key}: must be positive")
-    if cal.n0 < 2:
-        raise CalibrationFileError(f"{where}.n0: must be at least 2")
+    for key in ("mu0_m", "moving_speed_mps"):
+        if getattr(cal, key) < 0:
+            raise CalibrationFileError(f"{where}.{key}: must not be negative")
     return cal
+
+
+def _finite(value: Any) -> float | None:
+    """``value`` as a finite float; None for anything else (bools, strings, NaN, 10**400)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:
+        return None
+    return number if math.isfinite(number) else None
 
 
 def calibration_to_dict(cal: Calibration) -> dict[str, Any]:

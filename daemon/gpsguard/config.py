@@ -220,6 +220,9 @@ class _Table:
             raise self.error(name, f"must be a string, got {_describe(value)}")
         if not value and not allow_empty:
             raise self.error(name, "must not be empty")
+        if any(ord(ch) < 0x20 or ord(ch) == 0x7F for ch in value):
+            # no name, path or device has one; a NUL would only fail later, deep in the runtime
+            raise self.error(name, f"must not contain control characters, got {value!r}")
         return value
 
     def choice(self, name: str, choices: tuple[str, ...], default: Any = _REQUIRED) -> str:

@@ -31,6 +31,10 @@ BAD_KINDS = ("checksum_error", "no_checksum", "truncated", "parse_error", "unkno
              "out_of_range", "overlong")
 """Every kind of bad sentence, as the keys of ``NmeaStats.bad_by_kind``."""
 MAX_SPEED_MPS = 200.0
+MAX_SENTENCE_NAMES = 64
+"""Distinct names kept in ``NmeaStats.sentences``; more (a stream of made-up proprietary
+names, each with a valid checksum) are counted under ``OTHER_SENTENCES``, so memory stays bounded."""
+OTHER_SENTENCES = "other"
 MAX_PARTS_PER_EPOCH = 16
 """Bounds one epoch (a receiver stuck on one UTC time must not grow it without limit)."""
 RATE_WINDOW = 25
@@ -109,7 +113,8 @@ class NmeaStats:
     """Counters of everything the reader has seen."""
 
     sentences: dict[str, int] = field(default_factory=dict)
-    """Accepted sentences by type ("RMC", "GSV", proprietary as "PUBX", ...)."""
+    """Accepted sentences by type ("RMC", "GSV", proprietary as "PUBX", ...); at most
+    ``MAX_SENTENCE_NAMES`` names, the rest under "other"."""
     bad_by_kind: dict[str, int] = field(default_factory=lambda: dict.fromkeys(BAD_KINDS, 0))
     epochs: int = 0
     valid_fixes: int = 0
@@ -532,7 +537,9 @@ class NmeaReader:
         except _BadSentence as bad:
             self._count_bad(bad.kind, text)
             return
-        self.stats.sentences[name] = self.stats.sentences.get(name, 0) + 1
+        counts = self.stats.sentences
+        key = name if name in counts or len(counts) < MAX_SENTENCE_NAMES else OTHER_SENTENCES
+        counts[key] = counts.get(key, 0) + 1
         if self._pending is not None:
             self._pending.activity_s = receive_s
         if part is not None:

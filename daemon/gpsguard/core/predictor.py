@@ -113,15 +113,18 @@ class MlpPredictor:
                 raise ModelFileError(f"{where}: model file has no '{key}' array")
             return arrays[key]
 
-        if str(need("format")) != MODEL_FORMAT:
-            raise ModelFileError(f"{where}: 'format' is {str(need('format'))!r}, "
+        if _text(need("format"), "format", where) != MODEL_FORMAT:
+            raise ModelFileError(f"{where}: 'format' is {_text(need('format'), 'format', where)!r}, "
                                  f"expected {MODEL_FORMAT!r}")
-        if tuple(str(x) for x in need("feature_order")) != FEATURE_ORDER:
-            raise ModelFileError(f"{where}: 'feature_order' is {list(need('feature_order'))}, "
+        order = need("feature_order")
+        if order.dtype.kind != "U" or order.ndim != 1 or tuple(str(x) for x in order) != FEATURE_ORDER:
+            raise ModelFileError(f"{where}: 'feature_order' is {order.tolist()!r}, "
                                  f"this runtime computes {list(FEATURE_ORDER)}")
         for key, expected in (("sample_rate_hz", GRID_HZ), ("window_samples", WINDOW_SAMPLES)):
-            if int(need(key)) != expected:
-                raise ModelFileError(f"{where}: '{key}' is {int(need(key))}, expected {expected}")
+            value = need(key)
+            if value.dtype.kind not in "iu" or value.shape != () or int(value) != expected:
+                raise ModelFileError(f"{where}: '{key}' is {value.tolist()!r} ({value.dtype}), "
+                                     f"expected the integer {expected}")
         weights, biases = [], []
         for i in range(len(LAYER_SIZES) - 1):
             shape_w = (LAYER_SIZES[i], LAYER_SIZES[i + 1])
@@ -129,17 +132,29 @@ class MlpPredictor:
             biases.append(_checked(need(f"b{i}"), (LAYER_SIZES[i + 1],), f"b{i}", where))
         std_in = _checked(need("input_std"), (N_INPUTS,), "input_std", where)
         std_out = _checked(need("output_std"), (2,), "output_std", where)
-        if np.any(std_in <= 0) or np.any(std_out <= 0):
-            raise ModelFileError(f"{where}: normalisation scales must be positive")
+        for key, std in (("input_std", std_in), ("output_std", std_out)):
+            if np.any(std <= 0):
+                raise ModelFileError(f"{where}: '{key}': normalisation scales must be positive")
         try:
-            metadata = json.loads(str(need("metadata_json")))
-        except json.JSONDecodeError as exc:
+            metadata = json.loads(_text(need("metadata_json"), "metadata_json", where))
+        except ValueError as exc:  # JSONDecodeError, or a number too long to convert
             raise ModelFileError(f"{where}: 'metadata_json' is not JSON: {exc}") from exc
+        if not isinstance(metadata, dict):
+            raise ModelFileError(f"{where}: 'metadata_json' must be a JSON object, "
+                                 f"got {type(metadata).__name__}")
         return cls(weights=weights, biases=biases,
                    input_mean=_checked(need("input_mean"), (N_INPUTS,), "input_mean", where),
                    input_std=std_in,
                    output_mean=_checked(need("output_mean"), (2,), "output_mean", where),
                    output_std=std_out, metadata=metadata, identity=_identity(arrays))
+
+
+def _text(array: NDArray[Any], key: str, where: str) -> str:
+    """A 0-d unicode array's string (``format``, ``metadata_json``)."""
+    if array.dtype.kind != "U" or array.shape != ():
+        raise ModelFileError(f"{where}: '{key}' must be a text scalar, got dtype {array.dtype} "
+                             f"shape {array.shape}")
+    return str(array)
 
 
 def _checked(array: NDArray[Any], shape: tuple[int, ...], key: str,

@@ -4,7 +4,13 @@ The mapping (message, signal, unit, sign convention) comes from the config, so a
 vehicle works without code changes. Output is SI: speed in m/s, yaw rate in rad/s with
 positive = left (counter-clockwise), the core's convention. Frames that cannot be used are
 counted by kind and dropped: error frames, remote frames, CAN FD frames, ids we did not
-ask for, wrong length, undecodable payloads, values outside the signal's range.
+ask for (an extended frame is never a standard one with the same number), wrong length,
+undecodable payloads, values outside the signal's range.
+
+The range of a signal is the DBC's ``[minimum|maximum]`` when that is a range the signal can
+carry (opendbc writes placeholders such as ``[0|65535]`` for a 10-bit signed quantity; those
+are ignored), narrowed to what a road vehicle can do (``MAX_SPEED_MPS``, ``MAX_YAW_RATE_RPS``),
+so the all-ones "signal invalid" raw value of a 16-bit speed never reaches the detector.
 """
 
 from __future__ import annotations
@@ -18,6 +24,13 @@ import can
 
 SPEED_UNITS = {"km/h": 1.0 / 3.6, "m/s": 1.0, "mph": 0.44704}
 YAW_UNITS = {"deg/s": math.pi / 180.0, "rad/s": 1.0}
+MAX_SPEED_MPS = 150.0
+"""540 km/h: faster than any road vehicle; a larger speed is a broken or "invalid" signal."""
+MAX_YAW_RATE_RPS = math.pi
+"""180 deg/s: a car turns at most about 1 rad/s, even at full lock; beyond this is no yaw rate."""
+BAD_KINDS = ("error_frame", "remote_frame", "fd_frame", "unknown_id", "wrong_dlc", "undecodable",
+             "out_of_range")
+"""Every kind of dropped frame, as the keys of ``CanDecoder.bad``."""
 
 
 @dataclass(frozen=True)
@@ -44,13 +57,16 @@ class CanDecoder:
     def __init__(self, db: Any, speed: SignalSpec, yaw_rate: SignalSpec) -> None:
         self.db = db
         self.bad: Counter[str] = Counter()
-        self._routes: dict[int, list[tuple[str, str, float]]] = {}
+        self._routes: dict[int, list[_Route]] = {}
         self._messages: dict[int, Any] = {}
         for kind, spec in (("speed", speed), ("yaw_rate", yaw_rate)):
             message = db.get_message_by_name(spec.message)
-            factor = (SPEED_UNITS[spec.unit] if kind == "speed" else
-                      YAW_UNITS[spec.unit] * (1.0 if spec.positive == "left" else -1.0))
-            self._routes.setdefault(message.frame_id, []).append((kind, spec.signal, factor))
+            unit = SPEED_UNITS[spec.unit] if kind == "speed" else YAW_UNITS[spec.unit]
+            factor = unit if kind == "speed" or spec.positive == "left" else -unit
+            limit = (MAX_SPEED_MPS if kind == "speed" else MAX_YAW_RATE_RPS) / unit
+            lo, hi = _signal_range(message.get_signal_by_name(spec.signal))
+            route = _Route(kind, spec.signal, factor, max(lo, -limit), min(hi, limit))
+            self._routes.setdefault(message.frame_id, []).append(route)
             self._messages[message.frame_id] = message
 
     @property
@@ -81,6 +97,9 @@ class CanDecoder:
             self.bad["unknown_id"] += 1
             return []
         message = self._messages[msg.arbitration_id]
+        if bool(msg.is_extended_id) != bool(message.is_extended_frame):
+            self.bad["unknown_id"] += 1  # another frame that happens to have our id's number
+            return []
         if msg.dlc != message.length:
             self.bad["wrong_dlc"] += 1
             return []
@@ -90,14 +109,38 @@ class CanDecoder:
             self.bad["undecodable"] += 1
             return []
         out = []
-        for kind, signal, factor in routes:
-            raw = values.get(signal)
-            if not isinstance(raw, int | float) or not math.isfinite(raw):
+        for route in routes:
+            raw = values.get(route.signal)
+            if not isinstance(raw, int | float) or not route.lo <= raw <= route.hi:  # NaN fails too
                 self.bad["out_of_range"] += 1
                 continue
-            out.append(Sample(kind, float(raw) * factor))
+            out.append(Sample(route.kind, float(raw) * route.factor))
         return out
 
     @property
     def bad_total(self) -> int:
         return sum(self.bad.values())
+
+
+@dataclass(frozen=True)
+class _Route:
+    """One configured signal of a message: its kind, SI factor and accepted physical range."""
+
+    kind: str
+    signal: str
+    factor: float
+    lo: float
+    hi: float
+
+
+def _signal_range(signal: Any) -> tuple[float, float]:
+    """The DBC's [minimum|maximum] of ``signal`` if the signal can carry it, else no limit."""
+    lo, hi = signal.minimum, signal.maximum
+    if lo is None or hi is None or not lo < hi or signal.is_float:
+        return -math.inf, math.inf
+    top = 2 ** (signal.length - 1) if signal.is_signed else 2 ** signal.length
+    raw_lo, raw_hi = (-top, top - 1) if signal.is_signed else (0, top - 1)
+    ends = sorted((raw_lo * signal.scale + signal.offset, raw_hi * signal.scale + signal.offset))
+    if ends[0] - 1e-9 <= lo and hi <= ends[1] + 1e-9:
+        return float(lo), float(hi)
+    return -math.inf, math.inf  # a placeholder wider than the signal: not a statement of range
