@@ -1,10 +1,12 @@
 """Bad CAN input: every frame the decoder cannot use is counted by kind and dropped, never raised;
 the count reaches STATUS.BAD_CAN; under bursts at 10 x the nominal input rate no input frame is
-dropped and the daemon's own ALERT/STATUS frames keep going out. See docs/reliability.md.
+dropped and the daemon's own STATUS frames keep going out (bad NMEA on the same run reaches
+STATUS.BAD_NMEA). See docs/reliability.md.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from pathlib import Path
 
@@ -193,10 +195,21 @@ def burst_events(minutes: float) -> tuple[list[Event], int, int]:
 
 
 @pytest.mark.slow
-def test_bursts_at_10x_and_junk_frames_drop_nothing_of_ours_and_are_counted_in_status(tmp_path: Path) -> None:
+def test_bursts_at_10x_and_junk_frames_drop_nothing_of_ours_and_are_counted_in_status(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.WARNING, logger="gpsguard")
     events, extra, junk_ours = burst_events(0.5)
+    bad_nmea = []
+
+    def dirty_gps(t_rel_s: float, data: bytes) -> bytes:
+        """Every 10th epoch: UBX binary (garbage, not a sentence) and one bad-checksum sentence first."""
+        bad_nmea.append(t_rel_s)
+        if len(bad_nmea) % 10:
+            return data
+        return b"\xb5\x62\x01\x07\x04\x00\x11\x22\x33\x44" + b"$GPRMC,120000.00,V*00\r\n" + data
+
     result = run_events(tmp_path, 2.0, lambda channel, port, d: demo_config_text(d, channel, port),
-                        events, [], announce=False)
+                        events, [], dirty_gps, announce=False)
     frames = sum(1 for e in events if e.kind == "can")
     print(f"CAN burst: {frames} frames sent, {extra} of them burst copies, {junk_ours} junk frames on "
           f"our ids; STATUS {result.capture.status[-1][1]}")
@@ -207,5 +220,11 @@ def test_bursts_at_10x_and_junk_frames_drop_nothing_of_ours_and_are_counted_in_s
     last = status[-1]
     assert last["DROPPED"] == 0  # no input frame lost from the daemon's queue
     assert last["BAD_CAN"] == junk_ours  # every junk frame of ours counted, nothing else
+    assert last["BAD_NMEA"] == len(bad_nmea) // 10
     assert not result.capture.alerts and result.false_alarms == 0  # junk and bursts alarm nobody
     assert [int(s["STATE"]) for s in status[-5:]] == [1] * 5  # OK: detection still running
+    # each kind of junk that reached the decoder is logged once, with the frame, then only counted
+    logged = [r.getMessage() for r in caplog.records if "bad CAN frame" in r.getMessage()]
+    kinds = sorted(m.split("(")[1].split(")")[0] for m in logged)
+    assert kinds == ["error_frame", "fd_frame", "out_of_range", "remote_frame", "wrong_dlc"], logged
+    assert sum("bad NMEA sentence (checksum_error)" in r.getMessage() for r in caplog.records) == 1

@@ -57,6 +57,8 @@ class CanDecoder:
     def __init__(self, db: Any, speed: SignalSpec, yaw_rate: SignalSpec) -> None:
         self.db = db
         self.bad: Counter[str] = Counter()
+        self.examples: dict[str, str] = {}
+        """The first dropped frame of each kind, so the caller can log each kind once."""
         self._routes: dict[int, list[_Route]] = {}
         self._messages: dict[int, Any] = {}
         for kind, spec in (("speed", speed), ("yaw_rate", yaw_rate)):
@@ -84,38 +86,37 @@ class CanDecoder:
 
     def decode(self, msg: can.Message) -> list[Sample]:
         if msg.is_error_frame:
-            self.bad["error_frame"] += 1
-            return []
+            return self._drop("error_frame", msg)
         if msg.is_remote_frame:
-            self.bad["remote_frame"] += 1
-            return []
+            return self._drop("remote_frame", msg)
         if msg.is_fd:
-            self.bad["fd_frame"] += 1
-            return []
+            return self._drop("fd_frame", msg)
         routes = self._routes.get(msg.arbitration_id)
         if routes is None:
-            self.bad["unknown_id"] += 1
-            return []
+            return self._drop("unknown_id", msg)
         message = self._messages[msg.arbitration_id]
         if bool(msg.is_extended_id) != bool(message.is_extended_frame):
-            self.bad["unknown_id"] += 1  # another frame that happens to have our id's number
-            return []
+            return self._drop("unknown_id", msg)  # another frame that happens to have our id's number
         if msg.dlc != message.length:
-            self.bad["wrong_dlc"] += 1
-            return []
+            return self._drop("wrong_dlc", msg)
         try:
             values = message.decode(bytes(msg.data), decode_choices=False, scaling=True)
         except Exception:  # cantools raises several types for bad payloads
-            self.bad["undecodable"] += 1
-            return []
+            return self._drop("undecodable", msg)
         out = []
         for route in routes:
             raw = values.get(route.signal)
             if not isinstance(raw, int | float) or not route.lo <= raw <= route.hi:  # NaN fails too
-                self.bad["out_of_range"] += 1
+                self._drop("out_of_range", msg)
                 continue
             out.append(Sample(route.kind, float(raw) * route.factor))
         return out
+
+    def _drop(self, kind: str, msg: can.Message) -> list[Sample]:
+        self.bad[kind] += 1
+        if kind not in self.examples:
+            self.examples[kind] = str(msg)
+        return []
 
     @property
     def bad_total(self) -> int:

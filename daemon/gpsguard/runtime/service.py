@@ -126,6 +126,7 @@ class Daemon:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._notifier: can.Notifier | None = None
+        self._logged_bad: set[str] = set()
 
     # ---- inputs (reader threads) -------------------------------------------------------
     def _put(self, kind: str, item: Any) -> None:
@@ -222,6 +223,8 @@ class Daemon:
                 self._on_epoch(epoch)
             if self.nmea.epoch_open and self._deadlines["flush"] == math.inf:
                 self._deadlines["flush"] = t_s + self.schedule.nmea_flush_s
+            if self._bad_input_unlogged():
+                self._log_bad_input()
         elif kind == "can_error":
             self.counters.extra["can_errors"] = self.counters.extra.get("can_errors", 0) + 1
             if not self._can_failing:
@@ -249,13 +252,30 @@ class Daemon:
             self._can_failing = False
         t_s = self.can_time.update(msg.timestamp, receipt_s)
         self.recorder.on_can(msg, t_s)
-        for sample in self.decoder.decode(msg):
+        samples = self.decoder.decode(msg)
+        if not samples and self._bad_input_unlogged():
+            self._log_bad_input()
+        for sample in samples:
             if sample.kind == "speed":
                 self.pipeline.on_speed(t_s, sample.value)
             else:
                 self.pipeline.on_yaw_rate(t_s, sample.value)
         if self._waiting:
             self._process_ready(receipt_s)
+
+    def _bad_input_unlogged(self) -> bool:
+        return len(self.nmea.stats.examples) + len(self.decoder.examples) > len(self._logged_bad)
+
+    def _log_bad_input(self) -> None:
+        """Log the first bad NMEA sentence and the first dropped CAN frame of each kind, once;
+        the rest are only counted (STATUS BAD_NMEA / BAD_CAN). %r keeps the text on one line."""
+        for source, examples in (("NMEA sentence", self.nmea.stats.examples),
+                                 ("CAN frame", self.decoder.examples)):
+            for kind, example in examples.items():
+                if f"{source}:{kind}" not in self._logged_bad:
+                    self._logged_bad.add(f"{source}:{kind}")
+                    log.warning("bad %s (%s), dropped; further ones are only counted: %r",
+                                source, kind, example)
 
     def _on_epoch(self, epoch: GpsEpoch) -> None:
         self.recorder.on_nmea(epoch.raw_lines, epoch.receive_s)
