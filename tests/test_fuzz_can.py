@@ -1,7 +1,7 @@
 """Bad CAN input: every frame the decoder cannot use is counted by kind and dropped, never raised;
 the count reaches STATUS.BAD_CAN; under bursts at 10 x the nominal input rate no input frame is
-dropped and the daemon's own STATUS frames keep going out (bad NMEA on the same run reaches
-STATUS.BAD_NMEA). See docs/reliability.md.
+dropped and the daemon's own ALERT and STATUS frames keep going out (bad NMEA on the same run
+reaches STATUS.BAD_NMEA). See docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -17,9 +17,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gpsguard.artifacts import bundled_path
+from gpsguard.core.detector import AttackType
 from gpsguard.frames import FrameCodec
 from gpsguard.runtime.can_input import BAD_KINDS, MAX_SPEED_MPS, MAX_YAW_RATE_RPS, CanDecoder, SignalSpec
+from gpsguard_tools.attacks import AttackSpec
 from gpsguard_tools.demo import demo_config_text, run_events
+from gpsguard_tools.drive import Drive
 from gpsguard_tools.replay import Event, drive_events
 from gpsguard_tools.replay_cli import attacked_track
 from gpsguard_tools.synth import synthesize_drive
@@ -157,10 +160,14 @@ def junk(i: int, t: float) -> tuple[can.Message, bool]:
     return msg, ours
 
 
-def burst_events(minutes: float) -> tuple[list[Event], int, int]:
+def stop_attack(drive: Drive) -> AttackSpec:
+    """A fake drive-off at 5 m/s while the car stands (it starts at about 18 s), in the 2nd burst."""
+    return AttackSpec("stop", float(drive.speed_t_s[0]) + 14.0, ramp_s=1.0, hold_s=2.5, magnitude=5.0)
+
+
+def burst_events(drive: Drive, specs: list[AttackSpec]) -> tuple[list[Event], int, int]:
     """The drive's events with 10 x bursts and junk; (events, extra input frames, junk that is ours)."""
-    drive = synthesize_drive(31, minutes)
-    track = attacked_track(drive, [], 10.0)
+    track = attacked_track(drive, specs, 10.0)
     codec = FrameCodec()
     events = list(drive_events(drive, track, codec))
     start = events[0].t_s
@@ -198,7 +205,9 @@ def burst_events(minutes: float) -> tuple[list[Event], int, int]:
 def test_bursts_at_10x_and_junk_frames_drop_nothing_of_ours_and_are_counted_in_status(
         tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.WARNING, logger="gpsguard")
-    events, extra, junk_ours = burst_events(0.5)
+    drive = synthesize_drive(31, 0.5)
+    specs = [stop_attack(drive)]
+    events, extra, junk_ours = burst_events(drive, specs)
     bad_nmea = []
 
     def dirty_gps(t_rel_s: float, data: bytes) -> bytes:
@@ -209,10 +218,10 @@ def test_bursts_at_10x_and_junk_frames_drop_nothing_of_ours_and_are_counted_in_s
         return b"\xb5\x62\x01\x07\x04\x00\x11\x22\x33\x44" + b"$GPRMC,120000.00,V*00\r\n" + data
 
     result = run_events(tmp_path, 2.0, lambda channel, port, d: demo_config_text(d, channel, port),
-                        events, [], dirty_gps, announce=False)
+                        events, specs, dirty_gps, announce=False)
     frames = sum(1 for e in events if e.kind == "can")
     print(f"CAN burst: {frames} frames sent, {extra} of them burst copies, {junk_ours} junk frames on "
-          f"our ids; STATUS {result.capture.status[-1][1]}")
+          f"our ids; {len(result.capture.alerts)} ALERT frames; last STATUS {result.capture.status[-1][1]}")
     status = [s for _, s in result.capture.status]
     assert result.facts["frames"] == frames
     assert len(status) >= 0.8 * result.facts["duration_s"]  # STATUS kept going out at 1 Hz
@@ -221,7 +230,13 @@ def test_bursts_at_10x_and_junk_frames_drop_nothing_of_ours_and_are_counted_in_s
     assert last["DROPPED"] == 0  # no input frame lost from the daemon's queue
     assert last["BAD_CAN"] == junk_ours  # every junk frame of ours counted, nothing else
     assert last["BAD_NMEA"] == len(bad_nmea) // 10
-    assert not result.capture.alerts and result.false_alarms == 0  # junk and bursts alarm nobody
+    # the attack inside a burst is alerted, with its type, and the ALERT frames keep coming at
+    # >= 10 Hz while it is active; neither junk nor bursts raise any other alarm
+    assert [o.type_correct for o in result.outcomes] == [True] and result.false_alarms == 0
+    assert [kind for _, kind in result.capture.onsets()] == [int(AttackType.STOP)]
+    active = [t for t, a in result.capture.alerts if a["ACTIVE"]]
+    assert all(a["crc_ok"] for _, a in result.capture.alerts)
+    assert len(active) >= 0.8 * 10 * (active[-1] - active[0])
     assert [int(s["STATE"]) for s in status[-5:]] == [1] * 5  # OK: detection still running
     # each kind of junk that reached the decoder is logged once, with the frame, then only counted
     logged = [r.getMessage() for r in caplog.records if "bad CAN frame" in r.getMessage()]

@@ -25,7 +25,7 @@ from gpsguard.runtime.assemble import detector_parts
 from gpsguard.runtime.events import Event
 from gpsguard.runtime.recorder import FaultRecorder
 
-FUZZ = settings(max_examples=300, deadline=None, derandomize=True, database=None,
+FUZZ = settings(max_examples=500, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow])
 FORGERIES = ['"}\n{"kind": "onset", "event_id": "forged"}\n', '\r\n{"injected": 1}', "\\u0022",
              '", "injected": "', "\u2028\u2029\x85", "\x00\x1b[2J\x7f", "\ud800", "}]}\n\n"]
@@ -120,7 +120,7 @@ def record_onset(parts: Parts, folder: Path,
     return lines_of(folder), read_log(folder).records, capture
 
 
-@settings(FUZZ, max_examples=150)
+@settings(FUZZ, max_examples=200)
 @given(st.lists(hostile, min_size=1, max_size=6))
 def test_nmea_text_through_the_recorder_cannot_break_or_forge_a_record(parts: Parts,
                                                                       nmea_lines: list[str]) -> None:

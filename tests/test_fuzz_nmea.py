@@ -32,7 +32,7 @@ from gpsguard.nmea import (
     with_checksum,
 )
 
-FUZZ = settings(max_examples=400, deadline=None, derandomize=True, database=None,
+FUZZ = settings(max_examples=1000, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 """Deterministic (derandomised, no example database): a CI run tries the same inputs each time."""
 START = datetime(2024, 5, 1, 12, 0, 0, tzinfo=UTC)
