@@ -1,6 +1,7 @@
 """Bad config, model and calibration files: every malformed field is exit 78 with the key named.
 
-Each key of the shipped ``systemd/gpsguard.toml`` and of the test configs is corrupted in turn
+Each key of the shipped ``systemd/gpsguard.toml`` and of the test configs (plus each key of
+docs/config.md a file leaves out) is corrupted in turn
 (wrong type, out of range, control characters, missing), written back as TOML and loaded;
 ``gpsguard run`` is run in-process on every failing file (it exits before opening anything).
 The model .npz and the calibration JSON are fuzzed field by field, then byte by byte.
@@ -13,6 +14,7 @@ import copy
 import json
 import math
 import random
+import re
 import shutil
 import tomllib
 from collections.abc import Iterator
@@ -90,12 +92,12 @@ def leaves(data: dict[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
             yield dotted, v
 
 
-def with_value(data: dict[str, Any], dotted: str, v: Any) -> dict[str, Any]:
+def with_value(data: dict[str, Any], dotted: str, v: Any, create: bool = False) -> dict[str, Any]:
     out = copy.deepcopy(data)
     *parents, last = dotted.split(".")
     node = out
     for name in parents:
-        node = node[name]
+        node = node.setdefault(name, {}) if create else node[name]
     if v is MISSING:
         del node[last]
     else:
@@ -152,11 +154,32 @@ def expect_error_naming(path: Path, key: str) -> ConfigError:
     return info.value
 
 
+def documented_keys() -> list[str]:
+    """Every key of the tables in docs/config.md, e.g. ``can.speed.unit``."""
+    text = (ROOT / "docs" / "config.md").read_text()
+    return re.findall(r"^\| `([a-z_]+(?:\.[a-z_]+)+)` \|", text, flags=re.MULTILINE)
+
+
+def with_documented_keys(good: dict[str, Any], path: Path) -> dict[str, Any]:
+    """``good`` plus each documented key it leaves out, at the value the loaded config has."""
+    config = load_config(path)
+    present = {key for key, _ in leaves(good)}
+    for key in documented_keys():
+        if key in present:
+            continue
+        value: Any = config
+        for name in key.split("."):
+            value = getattr(value, name, None)  # None: a documented key the Config spells otherwise
+        if isinstance(value, bool | int | float | str):
+            good = with_value(good, key, value, create=True)
+    return good
+
+
 def test_every_key_of_every_config_corrupted_in_turn_exits_78_naming_it(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     tried = failed = 0
     for name, path in config_files(tmp_path).items():
-        good = tomllib.loads(path.read_text())
+        good = with_documented_keys(tomllib.loads(path.read_text()), path)
         load_config(path)  # the uncorrupted file loads
         for key, value in leaves(good):
             for label, bad, must_fail in corruptions(key, value):
