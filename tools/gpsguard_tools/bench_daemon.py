@@ -17,7 +17,7 @@ afterwards; the daemon's code knows nothing of it), all on the daemon's own cloc
 - ``sent``: each ALERT/STATUS frame is handed to ``bus.send`` (``_send``); the demo's listener
   stamps its arrival on the bus.
 
-CPU is the daemon's own threads (main loop, serial reader, its bus Notifier) read from their
+CPU is the daemon's own threads (main loop, serial reader, CAN receiver) read from their
 per-thread CPU clocks; the replayer and the listener are reported beside them, not in them.
 Memory: the process's RSS (daemon and replayer together, an upper bound) and, in a run of
 its own under tracemalloc, the live allocations made by the daemon's code alone.
@@ -239,8 +239,7 @@ def _steady_child(seconds: float, seed: int, out: Path) -> dict[str, Any]:
 
     def daemon_threads() -> list[threading.Thread]:
         d = probe.daemon
-        readers = [r for r in d._notifier._readers if isinstance(r, threading.Thread)]
-        return [t for t in (probe.loop_thread, *d._threads, *readers) if t is not None]
+        return [t for t in (probe.loop_thread, *d._threads) if t is not None]
 
     def mark(name: str) -> None:
         threads = _thread_cpu_s(daemon_threads())

@@ -51,6 +51,7 @@ def open_bus(config: Config, decoder: CanDecoder) -> can.BusABC:
 
 def build_daemon(config: Config, bus: can.BusABC, serial: SerialPort, clock: Clock,
                  watchdog_usec: str | None = None, notify_socket: str | None = None) -> Daemon:
+    """The daemon on ``bus``; after a receive error it reopens the bus with ``open_bus``."""
     decoder = input_decoder(config)
     model, monitor, calibration_path = detector_parts(config)
     pipeline = LivePipeline(monitor, model, config.can.speed.stale_after_s,
@@ -66,7 +67,7 @@ def build_daemon(config: Config, bus: can.BusABC, serial: SerialPort, clock: Clo
                                           "mode": config.detector.mode})
     return Daemon(bus, serial, pipeline, decoder, codec, recorder, clock,
                   SystemdNotifier(notify_socket), config.gps.stale_after_s, schedule,
-                  lambda: new_event_id(clock.wall()), store)
+                  lambda: new_event_id(clock.wall()), store, lambda: open_bus(config, decoder))
 
 
 def systemd_environment() -> tuple[str | None, str | None]:

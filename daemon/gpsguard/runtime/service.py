@@ -1,11 +1,12 @@
 """The daemon shell: open the endpoints, then loop receive → core → publish.
 
-Two small reader threads (python-can's Notifier for the bus, one for the serial port)
-put what they receive, stamped with the daemon clock, on one bounded queue; the main
-loop owns everything else — the pipeline, the frames it sends, the fault log — so no
-state is shared between threads. Periodic work (STATUS at 1 Hz, ALERT at ``alert_rate_hz``
-while an alarm is active, the NMEA epoch timeout, freeze-frame writing, the systemd
-watchdog) runs from absolute deadlines on the daemon clock.
+Two small reader threads (``can_link.CanLink`` for the bus, which also reopens it after
+a receive error, and one for the serial port) put what they receive, stamped with the
+daemon clock, on one bounded queue; the main loop owns everything else — the pipeline,
+the frames it sends, the fault log — so no state is shared between threads. Periodic
+work (STATUS at 1 Hz, ALERT at ``alert_rate_hz`` while an alarm is active, the NMEA epoch
+timeout, freeze-frame writing, the systemd watchdog) runs from absolute deadlines on the
+daemon clock.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from gpsguard.core.monitor import Verdict
 from gpsguard.frames import FrameCodec
 from gpsguard.nmea import GpsEpoch, NmeaReader
 from gpsguard.runtime.can_input import CanDecoder
+from gpsguard.runtime.can_link import CanLink, controller_errors
 from gpsguard.runtime.clock import Clock
 from gpsguard.runtime.events import Event, StateTracker
 from gpsguard.runtime.notify import SystemdNotifier
@@ -89,8 +91,9 @@ class Daemon:
     def __init__(self, bus: can.BusABC, serial: SerialPort, pipeline: LivePipeline,
                  decoder: CanDecoder, codec: FrameCodec, recorder: Recorder, clock: Clock,
                  notifier: SystemdNotifier, gps_stale_s: float, schedule: Schedule,
-                 event_ids: Callable[[], str], state_store: StateStore | None = None) -> None:
-        self.bus = bus
+                 event_ids: Callable[[], str], state_store: StateStore | None = None,
+                 reopen_bus: Callable[[], can.BusABC] | None = None) -> None:
+        self.link = CanLink(bus, reopen_bus, self.on_message_received, self._put)
         self.serial = serial
         self.pipeline = pipeline
         self.decoder = decoder
@@ -108,10 +111,11 @@ class Daemon:
         self.last_verdict: Verdict | None = None
         self._waiting: deque[PlacedEpoch] = deque()
         self._can_failing = False
+        self._send_failing = False
+        self._controller = "error-active"
         self._queue: queue.Queue[tuple[str, Any, float]] = queue.Queue(QUEUE_LIMIT)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._notifier: can.Notifier | None = None
 
     # ---- inputs (reader threads) -------------------------------------------------------
     def _put(self, kind: str, item: Any) -> None:
@@ -122,11 +126,6 @@ class Daemon:
 
     def on_message_received(self, msg: can.Message) -> None:
         self._put("can", msg)
-
-    def on_can_error(self, exc: Exception) -> None:
-        """The receive thread hit a bus error (link down, bus-off): report it, keep trying."""
-        self._put("can_error", exc)
-        self._stop.wait(0.2)  # no busy loop while the link stays down
 
     def _read_serial(self) -> None:
         while not self._stop.is_set():
@@ -144,7 +143,8 @@ class Daemon:
 
     def run(self) -> int:
         """Run until ``stop()``; returns the exit status."""
-        self._notifier = can.Notifier(self.bus, [_BusListener(self)], timeout=0.1)
+        self.link.start()
+        self._threads.append(self.link.thread)
         serial_thread = threading.Thread(target=self._read_serial, name="gps-serial", daemon=True)
         serial_thread.start()
         self._threads.append(serial_thread)
@@ -166,7 +166,7 @@ class Daemon:
                 self._handle(kind, item, t_s)
         finally:
             self.notifier.notify("STOPPING=1")
-            self._notifier.stop()
+            self.link.stop()
             self._save_state()
             self.recorder.close()
         return 0
@@ -178,10 +178,15 @@ class Daemon:
             for epoch in self.nmea.feed(item, t_s):
                 self._on_epoch(epoch)
         elif kind == "can_error":
-            self.counters.extra["can_errors"] = self.counters.extra.get("can_errors", 0) + 1
+            self._count("can_errors")
             if not self._can_failing:
-                log.error("CAN receive failed: %s; retrying", item)
+                log.error("CAN receive failed: %s; reopening the bus", item)
                 self._can_failing = True
+        elif kind == "can_reopened":
+            self._count("can_reopens")
+            attempts, outage_s = item
+            log.warning("CAN bus reopened (attempt %d, %.1f s after the error)", attempts,
+                        outage_s)
         elif kind == "serial_error":
             log.error("GPS serial port failed: %s", item)
             self.counters.extra["serial_errors"] = self.counters.extra.get("serial_errors", 0) + 1
@@ -190,6 +195,10 @@ class Daemon:
         if self._can_failing:
             log.warning("CAN receive recovered")
             self._can_failing = False
+        if msg.is_error_frame:
+            self._on_error_frame(msg)
+        self._send_failing = False
+        self._controller = "error-active"
         t_s = self.can_time.update(msg.timestamp, receipt_s)
         self.recorder.on_can(msg, t_s)
         for sample in self.decoder.decode(msg):
@@ -199,6 +208,24 @@ class Daemon:
                 self.pipeline.on_yaw_rate(t_s, sample.value)
         if self._waiting:
             self._process_ready(receipt_s)
+
+    def _on_error_frame(self, msg: can.Message) -> None:
+        """Controller state from error frames: counted, logged on each change of state."""
+        for kind in controller_errors(msg):
+            self._count(f"can_{kind}".replace("-", "_"))
+            state = "error-active" if kind == "restarted" else kind
+            if state == self._controller:
+                continue
+            self._controller = state
+            if state == "bus-off":
+                log.error("CAN controller bus-off: no frames until it restarts (restart-ms)")
+            elif state == "error-passive":
+                log.warning("CAN controller error-passive")
+            else:
+                log.warning("CAN controller error-active again (%s)", kind)
+
+    def _count(self, name: str) -> None:
+        self.counters.extra[name] = self.counters.extra.get(name, 0) + 1
 
     def _on_epoch(self, epoch: GpsEpoch) -> None:
         self.recorder.on_nmea(epoch.raw_lines, epoch.receive_s)
@@ -297,23 +324,16 @@ class Daemon:
 
     def _send(self, msg: can.Message) -> None:
         try:
-            self.bus.send(msg)
-        except can.CanError as exc:
-            self.counters.extra["send_errors"] = self.counters.extra.get("send_errors", 0) + 1
-            log.error("cannot send %s: %s", hex(msg.arbitration_id), exc)
-
-
-class _BusListener(can.Listener):
-    """python-can Listener for the Notifier: frames and errors go to the daemon's queue."""
-
-    def __init__(self, daemon: Daemon) -> None:
-        self.daemon = daemon
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self.daemon.on_message_received(msg)
-
-    def on_error(self, exc: Exception) -> None:
-        self.daemon.on_can_error(exc)
+            self.link.send(msg)
+        except (can.CanError, OSError) as exc:
+            self._count("send_errors")
+            if not self._send_failing:  # once per outage: STATUS and ALERT keep trying
+                log.error("cannot send %s: %s", hex(msg.arbitration_id), exc)
+                self._send_failing = True
+            return
+        if self._send_failing:
+            log.warning("CAN send recovered")
+            self._send_failing = False
 
 
 def _next(deadline: float, period: float, now: float, counters: Counters) -> float:

@@ -1,0 +1,139 @@
+"""The daemon's CAN bus: one receive thread that reopens the bus when it fails.
+
+python-can's socketcan bus raises ``CanOperationError`` from ``recv`` when the link goes
+down (ENETDOWN) or the interface goes away (ENODEV: a USB adapter unplugged, the interface
+deleted). A socket whose interface was unregistered stays open but never receives again,
+even once an interface of the same name is back. So on any receive error the thread closes
+the bus and opens a fresh one from the factory, retrying with capped exponential backoff
+while that fails (the interface is missing). The daemon hears of each outage twice, through
+``on_event``: ``("can_error", exc)`` at its first error, ``("can_reopened", (attempts,
+outage_s))`` once a fresh bus is open; it logs them, once per outage.
+
+Error frames (bus-off, error-passive) are not receive errors: the controller reports them
+as frames and they reach the daemon like any other (``controller_errors`` reads them).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import can
+
+BACKOFF_FIRST_S = 0.1
+BACKOFF_MAX_S = 5.0
+RECV_TIMEOUT_S = 0.1
+
+# linux/can/error.h: the class bits of an error frame's id and the controller status byte
+CAN_ERR_CRTL = 0x004
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_RESTARTED = 0x100
+CAN_ERR_CRTL_RX_PASSIVE = 0x10
+CAN_ERR_CRTL_TX_PASSIVE = 0x20
+CAN_ERR_CRTL_ACTIVE = 0x40
+
+
+@dataclass(frozen=True)
+class Backoff:
+    """Real seconds between attempts to open the bus: doubling from ``first_s`` to ``max_s``."""
+
+    first_s: float = BACKOFF_FIRST_S
+    max_s: float = BACKOFF_MAX_S
+
+    def delay_s(self, attempt: int) -> float:
+        return float(min(self.max_s, self.first_s * 2.0 ** max(0, attempt - 1)))
+
+
+class CanLink:
+    """Owns the bus the daemon receives on and sends through; reopens it after errors."""
+
+    def __init__(self, bus: can.BusABC, open_bus: Callable[[], can.BusABC] | None,
+                 on_frame: Callable[[can.Message], None],
+                 on_event: Callable[[str, Any], None], backoff: Backoff = Backoff()) -> None:
+        self.bus = bus
+        self.open_bus = open_bus
+        self.on_frame = on_frame
+        self.on_event = on_event
+        self.backoff = backoff
+        self.reopens = 0
+        self._original = bus
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._receive, name="can-receive", daemon=True)
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def stop(self) -> None:
+        """Stop receiving; a bus this link opened itself is shut down (the first is the caller's)."""
+        self._stop.set()
+        if self.thread.ident is not None:
+            self.thread.join(timeout=2.0)
+        with self._lock:
+            if self.bus is not self._original:
+                self.bus.shutdown()
+
+    def send(self, msg: can.Message) -> None:
+        """Send on the current bus; raises ``can.CanError`` as ``BusABC.send`` does."""
+        with self._lock:
+            self.bus.send(msg)
+
+    def _receive(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(RECV_TIMEOUT_S)
+            except (can.CanError, OSError) as exc:
+                self._recover(exc)
+                continue
+            if msg is not None:
+                self.on_frame(msg)
+
+    def _recover(self, exc: Exception) -> None:
+        """After a receive error: close the bus, open a fresh one, backing off while that fails."""
+        started = time.monotonic()
+        self.on_event("can_error", exc)
+        attempt = 0
+        while not self._stop.is_set():
+            attempt += 1
+            if self._stop.wait(self.backoff.delay_s(attempt)):
+                return
+            if self.open_bus is None:
+                return  # nothing to reopen with: try the same bus again
+            try:
+                fresh = self.open_bus()
+            except (can.CanError, OSError, ValueError) as err:
+                exc = err
+                continue
+            with self._lock:
+                old, self.bus = self.bus, fresh
+            _shutdown_quietly(old)
+            self.reopens += 1
+            self.on_event("can_reopened", (attempt, time.monotonic() - started))
+            return
+
+
+def _shutdown_quietly(bus: can.BusABC) -> None:
+    # a bus that failed may fail to close as well; it is dropped either way
+    with contextlib.suppress(can.CanError, OSError):
+        bus.shutdown()
+
+
+def controller_errors(msg: can.Message) -> list[str]:
+    """What an error frame says about the controller: "bus-off", "error-passive",
+    "error-active" (back from passive), "restarted"; [] for other error classes."""
+    out = []
+    if msg.arbitration_id & CAN_ERR_BUSOFF:
+        out.append("bus-off")
+    if msg.arbitration_id & CAN_ERR_CRTL and len(msg.data) > 1:
+        status = msg.data[1]
+        if status & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE):
+            out.append("error-passive")
+        if status & CAN_ERR_CRTL_ACTIVE:
+            out.append("error-active")
+    if msg.arbitration_id & CAN_ERR_RESTARTED:
+        out.append("restarted")
+    return out

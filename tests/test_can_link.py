@@ -1,0 +1,139 @@
+"""The CAN receive thread: a bus whose recv raises is closed and replaced, with backoff."""
+
+from __future__ import annotations
+
+import errno
+import queue
+import threading
+from typing import Any
+
+import can
+import pytest
+
+from gpsguard.runtime.can_link import Backoff, CanLink, controller_errors
+
+FAST = Backoff(first_s=0.001, max_s=0.004)
+TIMEOUT_S = 10.0
+
+
+class FakeBus(can.BusABC):
+    """Hands out ``frames``, then raises ``error`` from recv (once ``fail`` is set)."""
+
+    def __init__(self, name: str, frames: int, error: Exception | None = None) -> None:
+        super().__init__(channel=name)
+        self.name = name
+        self.frames = frames
+        self.error = error
+        self.sent: list[can.Message] = []
+        self.closed = threading.Event()
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self.frames > 0:
+            self.frames -= 1
+            return can.Message(arbitration_id=0x1, data=self.name.encode()[:8]), False
+        if self.error is not None:
+            raise self.error
+        self.closed.wait(timeout)
+        return None, False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.closed.is_set():
+            raise can.CanOperationError("closed")
+        self.sent.append(msg)
+
+    def shutdown(self) -> None:
+        self.closed.set()
+        super().shutdown()
+
+
+class Opener:
+    """A bus factory that fails ``failures`` times (no such device), then opens ``bus``."""
+
+    def __init__(self, failures: int, bus: FakeBus) -> None:
+        self.failures = failures
+        self.bus = bus
+        self.calls = 0
+
+    def __call__(self) -> can.BusABC:
+        self.calls += 1
+        if self.calls <= self.failures:
+            raise can.CanOperationError("Error binding: No such device", errno.ENODEV)
+        return self.bus
+
+
+def run_link(first: FakeBus, opener: Opener | None, frames_wanted: int
+             ) -> tuple[CanLink, list[bytes], list[tuple[str, Any]]]:
+    frames: queue.Queue[bytes] = queue.Queue()
+    events: list[tuple[str, Any]] = []
+    link = CanLink(first, opener, lambda m: frames.put(bytes(m.data)),
+                   lambda kind, item: events.append((kind, item)), FAST)
+    link.start()
+    got = [frames.get(timeout=TIMEOUT_S) for _ in range(frames_wanted)]
+    return link, got, events
+
+
+def test_a_receive_error_closes_the_bus_and_frames_come_from_a_fresh_one() -> None:
+    down = can.CanOperationError("Error receiving: Network is down", errno.ENETDOWN)
+    first, fresh = FakeBus("old", 3, down), FakeBus("new", 2)
+    opener = Opener(2, fresh)
+    link, got, events = run_link(first, opener, 5)
+    link.stop()
+    assert got == [b"old"] * 3 + [b"new"] * 2
+    assert [kind for kind, _ in events] == ["can_error", "can_reopened"]
+    assert events[0][1] is down
+    attempts, outage_s = events[1][1]
+    assert attempts == 3 and outage_s >= 0.0  # two failed opens (no such device), then one
+    assert first.closed.is_set()
+    assert link.bus is fresh and fresh.closed.is_set()  # the link shuts what it opened
+    assert link.reopens == 1
+
+
+def test_sends_go_to_the_current_bus() -> None:
+    first = FakeBus("old", 1, can.CanOperationError("bus gone"))
+    fresh = FakeBus("new", 1)
+    link, _, _ = run_link(first, Opener(0, fresh), 2)
+    msg = can.Message(arbitration_id=0x5A1, data=b"\x01")
+    link.send(msg)
+    link.stop()
+    assert fresh.sent == [msg] and first.sent == []
+
+
+def test_the_callers_bus_is_left_to_the_caller_when_nothing_failed() -> None:
+    first = FakeBus("old", 1)
+    link, _, events = run_link(first, Opener(0, FakeBus("unused", 0)), 1)
+    link.stop()
+    assert events == [] and not first.closed.is_set()
+
+
+def test_without_a_factory_the_same_bus_is_retried_after_a_pause() -> None:
+    first = FakeBus("old", 1, can.CanOperationError("Network is down", errno.ENETDOWN))
+    link, _, events = run_link(first, None, 1)
+    threading.Event().wait(0.05)
+    link.stop()
+    assert events and all(kind == "can_error" for kind, _ in events)
+    assert not first.closed.is_set()
+
+
+def test_backoff_doubles_up_to_its_cap() -> None:
+    backoff = Backoff(first_s=0.1, max_s=5.0)
+    assert [backoff.delay_s(n) for n in (1, 2, 3, 6, 7, 50)] == pytest.approx(
+        [0.1, 0.2, 0.4, 3.2, 5.0, 5.0])
+
+
+def error_frame(class_bits: int, data: bytes = bytes(8)) -> can.Message:
+    return can.Message(arbitration_id=class_bits, is_error_frame=True, data=data)
+
+
+@pytest.mark.parametrize(("msg", "expected"), [
+    (error_frame(0x040), ["bus-off"]),
+    (error_frame(0x004, bytes([0, 0x10, 0, 0, 0, 0, 0, 0])), ["error-passive"]),
+    (error_frame(0x004, bytes([0, 0x20, 0, 0, 0, 0, 0, 0])), ["error-passive"]),
+    (error_frame(0x004, bytes([0, 0x40, 0, 0, 0, 0, 0, 0])), ["error-active"]),
+    (error_frame(0x100), ["restarted"]),
+    (error_frame(0x004 | 0x040, bytes([0, 0x20, 0, 0, 0, 0, 0, 0])), ["bus-off", "error-passive"]),
+    (error_frame(0x002), []),  # a lost arbitration says nothing of the controller's state
+    (error_frame(0x004, b""), []),
+])
+def test_error_frames_say_what_state_the_controller_is_in(msg: can.Message,
+                                                          expected: list[str]) -> None:
+    assert controller_errors(msg) == expected
