@@ -11,7 +11,7 @@ import logging
 import os
 import threading
 import tty
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -121,6 +121,14 @@ class AlertCapture(can.Listener):
         elif msg.arbitration_id == self.codec.status_id:
             self.status.append((self.clock.monotonic(), self.codec.decode(msg)))
 
+    @property
+    def status_frames(self) -> int:
+        return len(self.status)
+
+    @property
+    def alert_frames(self) -> int:
+        return len(self.alerts)
+
     def onsets(self) -> list[tuple[float, int]]:
         """(time, attack type) of every rising edge of ACTIVE."""
         out, active = [], False
@@ -187,12 +195,26 @@ ConfigText = Callable[[str, str, Path], str]
 """(virtual channel, pty path, output folder) → the daemon's config file text."""
 
 
-def run_events(out: Path, speed: float, config_text: ConfigText, events: list[Event],
+def run_events(out: Path, speed: float, config_text: ConfigText, events: Iterable[Event],
                specs: list[attacks.AttackSpec],
                nmea_filter: Callable[[float, bytes], bytes | None] | None = None,
-               announce: bool = True) -> ScenarioResult:
-    """Replay ``events`` (CAN frames and NMEA epochs) into an in-process daemon."""
+               announce: bool = True,
+               make_capture: Callable[[FrameCodec, ScaledClock], AlertCapture] = AlertCapture
+               ) -> ScenarioResult:
+    """Replay ``events`` (CAN frames and NMEA epochs, in time order; an iterator is consumed
+    lazily) into an in-process daemon. ``make_capture`` builds the listener on the bus (the
+    default ``AlertCapture`` keeps every frame)."""
     out = out.resolve()
+    stream = iter(events)
+    first = next(stream)
+    last = [first]
+
+    def tracked() -> Iterator[Event]:
+        yield first
+        for event in stream:
+            last[0] = event
+            yield event
+
     out.mkdir(parents=True, exist_ok=True)
     master, slave = os.openpty()
     tty.setraw(slave)
@@ -200,12 +222,12 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: list[Ev
     config_path = out / "demo.toml"
     config_path.write_text(config_text(channel, os.ttyname(slave), out))
     config = load_config(config_path)
-    start_s = events[0].t_s
+    start_s = first.t_s
     clock = ScaledClock(start_s, speed)
     codec = FrameCodec(None, config.output.alert_id, config.output.status_id)
     sender = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     listener_bus = can.Bus(interface="virtual", channel=channel)
-    capture = AlertCapture(codec, clock)
+    capture = make_capture(codec, clock)
     notifier = can.Notifier(listener_bus, [capture])
     import serial
 
@@ -232,7 +254,7 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: list[Ev
     stamp = _ClockStamp(clock, start_s)
     logging.getLogger("gpsguard").addFilter(stamp)
     try:
-        stats = replayer.run(iter(events), start_s, start_s)
+        stats = replayer.run(tracked(), start_s, start_s)
         _wait(clock, 1.5)
     finally:
         logging.getLogger("gpsguard").removeFilter(stamp)
@@ -245,9 +267,9 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: list[Ev
         os.close(master)
         os.close(slave)
     outcomes, false_alarms = score(specs, capture.onsets(), start_s)
-    facts = {"frames": stats.frames, "epochs": stats.epochs, "status_frames": len(capture.status),
-             "alert_frames": len(capture.alerts), "fault_dir": str(config.log.dir),
-             "duration_s": float(events[-1].t_s - start_s), "speed": speed,
+    facts = {"frames": stats.frames, "epochs": stats.epochs, "status_frames": capture.status_frames,
+             "alert_frames": capture.alert_frames, "fault_dir": str(config.log.dir),
+             "duration_s": float(last[0].t_s - start_s), "speed": speed,
              "replay_late_s": stats.late_s}
     return ScenarioResult(outcomes, false_alarms, capture, start_s, facts)
 
