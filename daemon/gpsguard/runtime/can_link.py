@@ -25,7 +25,7 @@ from typing import Any
 import can
 
 BACKOFF_FIRST_S = 0.1
-BACKOFF_MAX_S = 5.0
+BACKOFF_MAX_S = 2.0
 RECV_TIMEOUT_S = 0.1
 
 # linux/can/error.h: the class bits of an error frame's id and the controller status byte

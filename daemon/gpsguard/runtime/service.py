@@ -23,7 +23,7 @@ from typing import Any, Protocol
 import can
 
 from gpsguard.core.monitor import Verdict
-from gpsguard.frames import FrameCodec
+from gpsguard.frames import DaemonState, FrameCodec
 from gpsguard.nmea import GpsEpoch, NmeaReader
 from gpsguard.runtime.can_input import CanDecoder
 from gpsguard.runtime.can_link import CanLink, controller_errors
@@ -113,6 +113,7 @@ class Daemon:
         self._can_failing = False
         self._send_failing = False
         self._controller = "error-active"
+        self._reported = DaemonState.STARTING
         self._queue: queue.Queue[tuple[str, Any, float]] = queue.Queue(QUEUE_LIMIT)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -197,8 +198,6 @@ class Daemon:
             self._can_failing = False
         if msg.is_error_frame:
             self._on_error_frame(msg)
-        self._send_failing = False
-        self._controller = "error-active"
         t_s = self.can_time.update(msg.timestamp, receipt_s)
         self.recorder.on_can(msg, t_s)
         for sample in self.decoder.decode(msg):
@@ -317,6 +316,10 @@ class Daemon:
         return self.codec.alert(attack, disp, speed, eps, score, active)
 
     def _status(self) -> can.Message:
+        if self.states.state != self._reported:
+            # one line per change of what STATUS says: visible even while the bus is down
+            log.info("state %s -> %s", self._reported.label, self.states.state.label)
+            self._reported = self.states.state
         return self.codec.status(self.states.state, self.nmea.stats.bad_sentences,
                                  self.decoder.bad_total, self.counters.dropped,
                                  self.states.gps_fix(self.clock.monotonic()),

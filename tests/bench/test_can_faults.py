@@ -1,0 +1,249 @@
+"""CAN faults on real SocketCAN: ``gpsguard run`` on vcan0 while the bus misbehaves.
+
+One drive replayed at real time (this process: the replayer, a pty GPS; candump listens),
+with, in order:
+
+1. the vehicle's frames stop for ``SILENT`` while the controller reports error-passive, then
+   bus-off, then a restart (error frames, as a CAN controller sends them);
+2. ``ip link set vcan0 down`` / ``up`` (``LINK_DOWN``);
+3. ``ip link delete vcan0`` and a new vcan0 (``UNPLUG``): a USB adapter unplugged and back;
+   the daemon's socket on the old interface can never receive again, so it must reopen;
+4. a small-bias attack after all of that (``ATTACK_ONSET_S``): detection still works.
+
+Run through ``scripts/vcan-bench`` with the bench in one VM boot; skipped without vcan0.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import tty
+from dataclasses import dataclass
+from pathlib import Path
+from typing import cast
+
+import can
+import pytest
+
+from gpsguard.core.detector import AttackType
+from gpsguard.frames import DaemonState, FrameCodec
+from gpsguard.runtime.can_link import BACKOFF_MAX_S
+from gpsguard.runtime.clock import SystemClock
+from gpsguard_tools.replay import Replayer, drive_events
+from gpsguard_tools.replay_cli import attacked_track, plan_attacks
+from gpsguard_tools.score import Capture
+from gpsguard_tools.synth import synthesize_drive
+
+VCAN = "vcan0"
+SILENT = (25.0, 40.0)
+PASSIVE_AT_S, BUS_OFF_AT_S, RESTART_AT_S = 26.0, 28.0, 39.5
+LINK_DOWN = (55.0, 63.0)
+UNPLUG = (80.0, 88.0)
+ATTACK_ONSET_S = 112.0
+DRIVE_MIN = 2.5
+STALE_MARGIN_S = 3.0
+"""After a change, how long STATUS may take to show it (0.25 s CAN wait, the 1 Hz period,
+a slow emulated VM)."""
+
+pytestmark = pytest.mark.skipif(not Path(f"/sys/class/net/{VCAN}").exists(),
+                                reason=f"no {VCAN} (run scripts/vcan-bench)")
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", "link", *args], check=True)
+
+
+def _error_frame(class_bits: int, status: int = 0) -> can.Message:
+    return can.Message(arbitration_id=class_bits, is_error_frame=True, is_extended_id=False,
+                       data=bytes([0, status, 0, 0, 0, 0, 0, 0]))
+
+
+class FaultyFeed:
+    """The replayer's bus: drops the vehicle's frames in ``SILENT``; after a send error it
+    opens a fresh socket (the interface may have been replaced), at most twice a second."""
+
+    def __init__(self, start: list[float]) -> None:
+        self.start = start
+        self.bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True)
+        self.failed_at: float | None = None
+        self.dropped = 0
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        t_rel = time.monotonic() - self.start[0]
+        if SILENT[0] <= t_rel < SILENT[1]:
+            self.dropped += 1
+            return
+        if self.failed_at is not None:
+            if time.monotonic() - self.failed_at < 0.5:
+                raise can.CanOperationError("feed: waiting to reopen")
+            self.bus.shutdown()
+            try:
+                self.bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True)
+            except (can.CanError, OSError) as exc:
+                self.failed_at = time.monotonic()
+                raise can.CanOperationError(f"feed: {exc}") from exc
+            self.failed_at = None
+        try:
+            self.bus.send(msg)
+        except can.CanError:
+            self.failed_at = time.monotonic()
+            raise
+
+
+class Candumps:
+    """candump on our two frame ids, restarted after each link change (it exits on those)."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.paths: list[Path] = []
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.restart()
+
+    def restart(self) -> None:
+        self.stop()
+        path = self.out / f"candump-faults-{len(self.paths)}.log"
+        self.paths.append(path)
+        with path.open("w") as fh:
+            self.proc = subprocess.Popen(["candump", "-L", f"{VCAN},5A0:7FF,5A1:7FF"], stdout=fh)
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            self.proc.wait(timeout=10)
+
+
+@dataclass
+class FaultRun:
+    status: list[tuple[float, int]]
+    """(s from the replay start, STATE) of every STATUS frame candump saw."""
+    onsets: list[tuple[float, int]]
+    log: str
+    code: int
+    send_errors: int
+
+
+def _faults(start: list[float], dumps: Candumps, done: threading.Event) -> None:
+    def at(t_rel: float) -> bool:
+        return not done.wait(max(0.0, start[0] + t_rel - time.monotonic()))
+
+    with can.Bus(interface="socketcan", channel=VCAN, ignore_config=True) as bus:
+        for t_rel, frame in ((PASSIVE_AT_S, _error_frame(0x004, 0x10)),
+                             (BUS_OFF_AT_S, _error_frame(0x040)),
+                             (RESTART_AT_S, _error_frame(0x100))):
+            if at(t_rel):
+                bus.send(frame)
+    if at(LINK_DOWN[0]):
+        _ip("set", VCAN, "down")
+    if at(LINK_DOWN[1]):
+        _ip("set", VCAN, "up")
+        dumps.restart()
+    if at(UNPLUG[0]):
+        _ip("delete", VCAN)
+    if at(UNPLUG[1]):
+        _ip("add", "dev", VCAN, "type", "vcan")
+        _ip("set", VCAN, "up")
+        dumps.restart()
+
+
+@pytest.fixture(scope="module")
+def faults(tmp_path_factory: pytest.TempPathFactory) -> FaultRun:
+    tmp = tmp_path_factory.mktemp("faults")
+    out = Path(os.environ.get("GPSGUARD_BENCH_OUT", tmp))
+    drive = synthesize_drive(12, DRIVE_MIN)
+    specs = plan_attacks(drive, [("small-bias", {"onset": ATTACK_ONSET_S})], seed=0)
+    codec = FrameCodec()
+    events = drive_events(drive, attacked_track(drive, specs, 10.0), codec)
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    config = tmp / "gpsguard.toml"
+    config.write_text(f'[can]\ninterface = "socketcan"\nchannel = "{VCAN}"\n'
+                      f'[gps]\nport = "{os.ttyname(slave)}"\n'
+                      f'[log]\ndir = "{tmp}/log"\n[state]\ndir = "{tmp}/state"\n')
+    notify = tmp / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(notify))
+    sock.settimeout(120.0)
+    daemon_log = (out / "daemon-faults.log").open("w")
+    daemon = subprocess.Popen([sys.executable, "-m", "gpsguard", "run", "--config", str(config)],
+                              env=dict(os.environ, NOTIFY_SOCKET=str(notify)),
+                              stderr=daemon_log)
+    seen = b""
+    while b"READY=1" not in seen:
+        seen += sock.recv(4096)
+    dumps = Candumps(out)
+    start = [time.monotonic()]
+    feed = FaultyFeed(start)
+    done = threading.Event()
+    injector = threading.Thread(target=_faults, args=(start, dumps, done), daemon=True)
+    replayer = Replayer(cast(can.BusABC, feed), lambda data: os.write(master, data), SystemClock())
+    first = next(events)
+    start[0] = time.monotonic()
+    injector.start()
+    stats = replayer.run(itertools.chain([first], events), start[0], first.t_s)
+    done.set()
+    injector.join(timeout=30)
+    time.sleep(2.0)
+    daemon.send_signal(signal.SIGTERM)
+    code = daemon.wait(timeout=20)
+    dumps.stop()
+    daemon_log.close()
+    os.close(master)
+    os.close(slave)
+    t0 = start[0] - time.monotonic() + time.time()  # candump stamps with the wall clock
+    frames = Capture.read(*dumps.paths).frames
+    status = [(t - t0, int(s["STATE"])) for t, s in
+              Capture(frames).decoded(codec.status_id, codec) if s["crc_ok"]]
+    alerts = Capture(frames).decoded(codec.alert_id, codec)
+    onsets, active = [], False
+    for t, s in alerts:
+        if s["ACTIVE"] and not active:
+            onsets.append((t - t0, int(s["ATTACK_TYPE"])))
+        active = bool(s["ACTIVE"])
+    return FaultRun(status, onsets, (out / "daemon-faults.log").read_text(), code,
+                    stats.send_errors)
+
+
+def _states(run: FaultRun, t_from: float, t_to: float) -> list[int]:
+    return [state for t, state in run.status if t_from <= t < t_to]
+
+
+def test_the_daemon_survives_every_fault_and_exits_0(faults: FaultRun) -> None:
+    assert faults.code == 0, faults.log[-3000:]
+    assert "Traceback" not in faults.log, faults.log[-3000:]
+
+
+def test_silent_inputs_with_bus_off_show_can_stale_then_ok(faults: FaultRun) -> None:
+    during = _states(faults, SILENT[0] + STALE_MARGIN_S, SILENT[1])
+    assert during and all(s == DaemonState.CAN_STALE for s in during), faults.status
+    after = _states(faults, SILENT[1] + STALE_MARGIN_S, LINK_DOWN[0])
+    assert after and all(s == DaemonState.OK for s in after), faults.status
+    # each controller state logged once, in order
+    lines = [line for line in faults.log.splitlines() if "CAN controller" in line]
+    assert len(lines) == 3, lines
+    assert "error-passive" in lines[0] and "bus-off" in lines[1] and "error-active" in lines[2]
+
+
+def test_link_down_and_an_unplugged_interface_are_reopened_and_recover(faults: FaultRun) -> None:
+    log = faults.log
+    # one error and one reopen per outage, whatever the daemon tried in between
+    assert log.count("CAN receive failed") == 2, log[-3000:]
+    assert log.count("CAN bus reopened") == 2, log[-3000:]
+    assert "state ok -> can_stale" in log, log[-3000:]  # STATUS cannot go out meanwhile
+    # after the unplug the daemon's next attempt to open comes up to one backoff later
+    for outage, margin_s, next_start in ((LINK_DOWN, STALE_MARGIN_S, UNPLUG[0]),
+                                         (UNPLUG, BACKOFF_MAX_S + STALE_MARGIN_S, ATTACK_ONSET_S)):
+        after = _states(faults, outage[1] + margin_s, next_start)
+        assert after and all(s == DaemonState.OK for s in after), (outage, faults.status)
+
+
+def test_no_false_alarm_through_the_faults_and_the_attack_after_them_is_detected(
+        faults: FaultRun) -> None:
+    (onset,) = faults.onsets
+    assert ATTACK_ONSET_S <= onset[0] <= ATTACK_ONSET_S + 20.0, faults.onsets
+    assert AttackType(onset[1]) is AttackType.SMALL_BIAS
