@@ -17,22 +17,28 @@ TIMEOUT_S = 10.0
 
 
 class FakeBus(can.BusABC):
-    """Hands out ``frames``, then raises ``error`` from recv (once ``fail`` is set)."""
+    """Hands out ``frames`` frames, raises ``error`` once, then ``after`` more frames."""
 
-    def __init__(self, name: str, frames: int, error: Exception | None = None) -> None:
+    def __init__(self, name: str, frames: int, error: Exception | None = None,
+                 after: int = 0) -> None:
         super().__init__(channel=name)
         self.name = name
-        self.frames = frames
-        self.error = error
+        self.script: list[can.Message | Exception] = [self._frame()] * frames
+        if error is not None:
+            self.script.append(error)
+        self.script += [self._frame()] * after
         self.sent: list[can.Message] = []
         self.closed = threading.Event()
 
+    def _frame(self) -> can.Message:
+        return can.Message(arbitration_id=0x1, data=self.name.encode()[:8])
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if self.frames > 0:
-            self.frames -= 1
-            return can.Message(arbitration_id=0x1, data=self.name.encode()[:8]), False
-        if self.error is not None:
-            raise self.error
+        if self.script:
+            item = self.script.pop(0)
+            if isinstance(item, Exception):
+                raise item
+            return item, False
         self.closed.wait(timeout)
         return None, False
 
@@ -72,20 +78,44 @@ def run_link(first: FakeBus, opener: Opener | None, frames_wanted: int
     return link, got, events
 
 
-def test_a_receive_error_closes_the_bus_and_frames_come_from_a_fresh_one() -> None:
-    down = can.CanOperationError("Error receiving: Network is down", errno.ENETDOWN)
-    first, fresh = FakeBus("old", 3, down), FakeBus("new", 2)
+def test_a_vanished_interface_closes_the_bus_and_frames_come_from_a_fresh_one() -> None:
+    gone = can.CanOperationError("Error receiving: No such device", errno.ENODEV)
+    first, fresh = FakeBus("old", 3, gone, after=5), FakeBus("new", 2)
     opener = Opener(2, fresh)
     link, got, events = run_link(first, opener, 5)
     link.stop()
     assert got == [b"old"] * 3 + [b"new"] * 2
     assert [kind for kind, _ in events] == ["can_error", "can_reopened"]
-    assert events[0][1] is down
+    assert events[0][1] is gone
     attempts, outage_s = events[1][1]
     assert attempts == 3 and outage_s >= 0.0  # two failed opens (no such device), then one
     assert first.closed.is_set()
     assert link.bus is fresh and fresh.closed.is_set()  # the link shuts what it opened
     assert link.reopens == 1
+
+
+def test_a_link_down_keeps_the_socket_which_receives_again_once_the_link_is_up() -> None:
+    # a fresh socket on a down interface would only report ENETDOWN again
+    down = can.CanOperationError("Error receiving: Network is down", errno.ENETDOWN)
+    first = FakeBus("old", 2, down, after=3)
+    opener = Opener(0, FakeBus("unused", 0))
+    link, got, events = run_link(first, opener, 5)
+    link.stop()
+    assert got == [b"old"] * 5
+    assert [kind for kind, _ in events] == ["can_error"]
+    assert opener.calls == 0 and link.reopens == 0 and link.bus is first
+
+
+def test_one_outage_is_reported_once_however_often_it_fails() -> None:
+    gone = can.CanOperationError("No such device", errno.ENODEV)
+    down = can.CanOperationError("Network is down", errno.ENETDOWN)
+    # the fresh bus is on an interface still down: ENETDOWN, then frames
+    first, fresh = FakeBus("old", 1, gone), FakeBus("new", 0, down, after=2)
+    link, got, events = run_link(first, Opener(3, fresh), 3)
+    link.stop()
+    assert got == [b"old", b"new", b"new"]
+    assert [kind for kind, _ in events] == ["can_error", "can_reopened"]
+    assert events[1][1][0] == 4
 
 
 def test_sends_go_to_the_current_bus() -> None:
@@ -105,12 +135,11 @@ def test_the_callers_bus_is_left_to_the_caller_when_nothing_failed() -> None:
     assert events == [] and not first.closed.is_set()
 
 
-def test_without_a_factory_the_same_bus_is_retried_after_a_pause() -> None:
-    first = FakeBus("old", 1, can.CanOperationError("Network is down", errno.ENETDOWN))
-    link, _, events = run_link(first, None, 1)
-    threading.Event().wait(0.05)
+def test_without_a_factory_the_same_bus_is_retried() -> None:
+    first = FakeBus("old", 1, can.CanOperationError("bus gone", errno.ENODEV), after=1)
+    link, got, events = run_link(first, None, 2)
     link.stop()
-    assert events and all(kind == "can_error" for kind, _ in events)
+    assert got == [b"old", b"old"] and [kind for kind, _ in events] == ["can_error"]
     assert not first.closed.is_set()
 
 

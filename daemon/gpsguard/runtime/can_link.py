@@ -2,12 +2,19 @@
 
 python-can's socketcan bus raises ``CanOperationError`` from ``recv`` when the link goes
 down (ENETDOWN) or the interface goes away (ENODEV: a USB adapter unplugged, the interface
-deleted). A socket whose interface was unregistered stays open but never receives again,
-even once an interface of the same name is back. So on any receive error the thread closes
-the bus and opens a fresh one from the factory, retrying with capped exponential backoff
-while that fails (the interface is missing). The daemon hears of each outage twice, through
-``on_event``: ``("can_error", exc)`` at its first error, ``("can_reopened", (attempts,
-outage_s))`` once a fresh bus is open; it logs them, once per outage.
+deleted). The two need different handling:
+
+- ENETDOWN: the socket stays bound and receives again once the link is up. Reopening would
+  not help — a socket bound to a down interface reports ENETDOWN at once — so the thread
+  keeps the socket and waits for frames.
+- anything else (ENODEV, a closed or broken socket): a socket whose interface was
+  unregistered never receives again, even once an interface of the same name is back. The
+  thread closes the bus and opens a fresh one from the factory, retrying with capped
+  exponential backoff while that fails (the interface is missing).
+
+An outage lasts from the first error to the next frame received. The daemon hears of it
+through ``on_event``: ``("can_error", exc)`` once, at its first error, and
+``("can_reopened", (attempts, seconds))`` each time a fresh bus could be opened.
 
 Error frames (bus-off, error-passive) are not receive errors: the controller reports them
 as frames and they reach the daemon like any other (``controller_errors`` reads them).
@@ -16,6 +23,7 @@ as frames and they reach the daemon like any other (``controller_errors`` reads 
 from __future__ import annotations
 
 import contextlib
+import errno
 import threading
 import time
 from collections.abc import Callable
@@ -60,6 +68,9 @@ class CanLink:
         self.on_event = on_event
         self.backoff = backoff
         self.reopens = 0
+        self._outage_s: float | None = None
+        """When the current outage began (monotonic s); None while frames flow."""
+        self._attempt = 0
         self._original = bus
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -87,33 +98,45 @@ class CanLink:
             try:
                 msg = self.bus.recv(RECV_TIMEOUT_S)
             except (can.CanError, OSError) as exc:
-                self._recover(exc)
+                self._on_failure(exc)
                 continue
             if msg is not None:
+                self._outage_s = None
+                self._attempt = 0
                 self.on_frame(msg)
 
-    def _recover(self, exc: Exception) -> None:
-        """After a receive error: close the bus, open a fresh one, backing off while that fails."""
-        started = time.monotonic()
-        self.on_event("can_error", exc)
-        attempt = 0
+    def _on_failure(self, exc: Exception) -> None:
+        if self._outage_s is None:
+            self._outage_s = time.monotonic()
+            self.on_event("can_error", exc)
+        if _errno(exc) == errno.ENETDOWN or self.open_bus is None:
+            # the link is down (or there is nothing to reopen with): same socket, after a pause
+            self._stop.wait(self.backoff.first_s)
+            return
+        self._reopen()
+
+    def _reopen(self) -> None:
+        """Close the bus, open a fresh one, backing off while that fails."""
+        assert self.open_bus is not None and self._outage_s is not None
         while not self._stop.is_set():
-            attempt += 1
-            if self._stop.wait(self.backoff.delay_s(attempt)):
+            self._attempt += 1
+            if self._stop.wait(self.backoff.delay_s(self._attempt)):
                 return
-            if self.open_bus is None:
-                return  # nothing to reopen with: try the same bus again
             try:
                 fresh = self.open_bus()
-            except (can.CanError, OSError, ValueError) as err:
-                exc = err
+            except (can.CanError, OSError, ValueError):
                 continue
             with self._lock:
                 old, self.bus = self.bus, fresh
             _shutdown_quietly(old)
             self.reopens += 1
-            self.on_event("can_reopened", (attempt, time.monotonic() - started))
+            self.on_event("can_reopened", (self._attempt, time.monotonic() - self._outage_s))
             return
+
+
+def _errno(exc: Exception) -> int | None:
+    code = getattr(exc, "error_code", None) if isinstance(exc, can.CanError) else None
+    return code if isinstance(code, int) else getattr(exc, "errno", None)
 
 
 def _shutdown_quietly(bus: can.BusABC) -> None:

@@ -181,7 +181,7 @@ class Daemon:
         elif kind == "can_error":
             self._count("can_errors")
             if not self._can_failing:
-                log.error("CAN receive failed: %s; reopening the bus", item)
+                log.error("CAN receive failed: %s; waiting for the bus to come back", item)
                 self._can_failing = True
         elif kind == "can_reopened":
             self._count("can_reopens")
