@@ -17,15 +17,18 @@ TIMEOUT_S = 10.0
 
 
 class FakeBus(can.BusABC):
-    """Hands out ``frames`` frames, raises ``error`` once, then ``after`` more frames."""
+    """Hands out ``frames`` frames, raises ``error`` once, then (after a receive that times
+    out when ``quiet``) ``after`` more frames."""
 
     def __init__(self, name: str, frames: int, error: Exception | None = None,
-                 after: int = 0) -> None:
+                 after: int = 0, quiet: bool = True) -> None:
         super().__init__(channel=name)
         self.name = name
-        self.script: list[can.Message | Exception] = [self._frame()] * frames
+        self.script: list[can.Message | Exception | None] = [self._frame()] * frames
         if error is not None:
             self.script.append(error)
+        if quiet:
+            self.script.append(None)
         self.script += [self._frame()] * after
         self.sent: list[can.Message] = []
         self.closed = threading.Event()
@@ -38,6 +41,8 @@ class FakeBus(can.BusABC):
             item = self.script.pop(0)
             if isinstance(item, Exception):
                 raise item
+            if item is None:  # a receive that times out
+                self.closed.wait(timeout)
             return item, False
         self.closed.wait(timeout)
         return None, False
@@ -85,7 +90,7 @@ def test_a_vanished_interface_closes_the_bus_and_frames_come_from_a_fresh_one() 
     link, got, events = run_link(first, opener, 5)
     link.stop()
     assert got == [b"old"] * 3 + [b"new"] * 2
-    assert [kind for kind, _ in events] == ["can_error", "can_reopened"]
+    assert [kind for kind, _ in events] == ["can_error", "can_reopened", "can_recovered"]
     assert events[0][1] is gone
     attempts, outage_s = events[1][1]
     assert attempts == 3 and outage_s >= 0.0  # two failed opens (no such device), then one
@@ -102,8 +107,18 @@ def test_a_link_down_keeps_the_socket_which_receives_again_once_the_link_is_up()
     link, got, events = run_link(first, opener, 5)
     link.stop()
     assert got == [b"old"] * 5
-    assert [kind for kind, _ in events] == ["can_error"]
+    assert [kind for kind, _ in events] == ["can_error", "can_recovered"]
     assert opener.calls == 0 and link.reopens == 0 and link.bus is first
+
+
+def test_frames_queued_before_the_link_went_down_do_not_end_the_outage() -> None:
+    down = can.CanOperationError("Error receiving: Network is down", errno.ENETDOWN)
+    # the backlog comes straight after the error, with no quiet receive in between
+    first = FakeBus("old", 1, down, after=3, quiet=False)
+    link, got, events = run_link(first, None, 4)
+    link.stop()
+    assert got == [b"old"] * 4
+    assert [kind for kind, _ in events] == ["can_error"]
 
 
 def test_one_outage_is_reported_once_however_often_it_fails() -> None:
@@ -114,7 +129,7 @@ def test_one_outage_is_reported_once_however_often_it_fails() -> None:
     link, got, events = run_link(first, Opener(3, fresh), 3)
     link.stop()
     assert got == [b"old", b"new", b"new"]
-    assert [kind for kind, _ in events] == ["can_error", "can_reopened"]
+    assert [kind for kind, _ in events] == ["can_error", "can_reopened", "can_recovered"]
     assert events[1][1][0] == 4
 
 
@@ -139,7 +154,8 @@ def test_without_a_factory_the_same_bus_is_retried() -> None:
     first = FakeBus("old", 1, can.CanOperationError("bus gone", errno.ENODEV), after=1)
     link, got, events = run_link(first, None, 2)
     link.stop()
-    assert got == [b"old", b"old"] and [kind for kind, _ in events] == ["can_error"]
+    assert got == [b"old", b"old"]
+    assert [kind for kind, _ in events] == ["can_error", "can_recovered"]
     assert not first.closed.is_set()
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -246,6 +247,11 @@ def test_link_down_and_an_unplugged_interface_are_reopened_and_recover(faults: F
     # its socket (it receives again once up), the unplugged interface needs a new one
     assert log.count("CAN receive failed") == 2, log[-3000:]
     assert log.count("CAN bus reopened") == 1, log[-3000:]
+    # recovered when the frames are back, not at the frames queued before the link went down
+    recovered_s = [float(x) for x in re.findall(r"CAN receive recovered after ([\d.]+) s", log)]
+    assert len(recovered_s) == 2, log[-3000:]
+    for outage, seconds in zip((LINK_DOWN, UNPLUG), recovered_s, strict=True):
+        assert seconds >= outage[1] - outage[0] - 1.0, (outage, recovered_s)
     assert "state ok -> can_stale" in log, log[-3000:]  # STATUS cannot go out meanwhile
     # after the unplug the daemon's next attempt to open comes up to one backoff later
     for outage, margin_s, next_start in ((LINK_DOWN, STALE_MARGIN_S, UNPLUG[0]),

@@ -12,9 +12,10 @@ deleted). The two need different handling:
   thread closes the bus and opens a fresh one from the factory, retrying with capped
   exponential backoff while that fails (the interface is missing).
 
-An outage lasts from the first error to the next frame received. The daemon hears of it
-through ``on_event``: ``("can_error", exc)`` once, at its first error, and
-``("can_reopened", (attempts, seconds))`` each time a fresh bus could be opened.
+An outage lasts from the first error to the first frame received after it that is not
+left over from before it. The daemon hears of it through ``on_event``: ``("can_error",
+exc)`` once, at its first error, ``("can_reopened", (attempts, seconds))`` each time a
+fresh bus could be opened, ``("can_recovered", seconds)`` at its end.
 
 Error frames (bus-off, error-passive) are not receive errors: the controller reports them
 as frames and they reach the daemon like any other (``controller_errors`` reads them).
@@ -35,6 +36,8 @@ import can
 BACKOFF_FIRST_S = 0.1
 BACKOFF_MAX_S = 2.0
 RECV_TIMEOUT_S = 0.1
+BACKLOG_S = 1.0
+"""Longer than a socket's receive queue takes to drain after its link went down."""
 
 # linux/can/error.h: the class bits of an error frame's id and the controller status byte
 CAN_ERR_CRTL = 0x004
@@ -71,6 +74,7 @@ class CanLink:
         self._outage_s: float | None = None
         """When the current outage began (monotonic s); None while frames flow."""
         self._attempt = 0
+        self._quiet = False
         self._original = bus
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -100,12 +104,23 @@ class CanLink:
             except (can.CanError, OSError) as exc:
                 self._on_failure(exc)
                 continue
-            if msg is not None:
+            if msg is None:
+                self._quiet = True
+                continue
+            if self._outage_s is not None and self._frames_are_new():
+                self.on_event("can_recovered", time.monotonic() - self._outage_s)
                 self._outage_s = None
                 self._attempt = 0
-                self.on_frame(msg)
+            self.on_frame(msg)
+
+    def _frames_are_new(self) -> bool:
+        """Frames after an error may be ones queued before it (a link that went down still
+        hands out its backlog): new ones come after a quiet receive, a fresh bus, or a while."""
+        assert self._outage_s is not None
+        return self._quiet or time.monotonic() - self._outage_s > BACKLOG_S
 
     def _on_failure(self, exc: Exception) -> None:
+        self._quiet = False
         if self._outage_s is None:
             self._outage_s = time.monotonic()
             self.on_event("can_error", exc)
@@ -129,6 +144,7 @@ class CanLink:
             with self._lock:
                 old, self.bus = self.bus, fresh
             _shutdown_quietly(old)
+            self._quiet = True  # nothing on a fresh socket predates it
             self.reopens += 1
             self.on_event("can_reopened", (self._attempt, time.monotonic() - self._outage_s))
             return

@@ -183,6 +183,9 @@ class Daemon:
             if not self._can_failing:
                 log.error("CAN receive failed: %s; waiting for the bus to come back", item)
                 self._can_failing = True
+        elif kind == "can_recovered":
+            log.warning("CAN receive recovered after %.1f s", item)
+            self._can_failing = False
         elif kind == "can_reopened":
             self._count("can_reopens")
             attempts, outage_s = item
@@ -193,9 +196,6 @@ class Daemon:
             self.counters.extra["serial_errors"] = self.counters.extra.get("serial_errors", 0) + 1
 
     def _on_can(self, msg: can.Message, receipt_s: float) -> None:
-        if self._can_failing:
-            log.warning("CAN receive recovered")
-            self._can_failing = False
         if msg.is_error_frame:
             self._on_error_frame(msg)
         t_s = self.can_time.update(msg.timestamp, receipt_s)
