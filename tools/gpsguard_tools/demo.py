@@ -12,7 +12,7 @@ import os
 import threading
 import time
 import tty
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -122,6 +122,14 @@ class AlertCapture(can.Listener):
         elif msg.arbitration_id == self.codec.status_id:
             self.status.append((self.clock.monotonic(), self.codec.decode(msg)))
 
+    @property
+    def status_frames(self) -> int:
+        return len(self.status)
+
+    @property
+    def alert_frames(self) -> int:
+        return len(self.alerts)
+
     def onsets(self) -> list[tuple[float, int]]:
         """(time, attack type) of every rising edge of ACTIVE."""
         out, active = [], False
@@ -183,7 +191,7 @@ def run_scenario(out: Path, speed: float, drive: Drive, specs: list[attacks.Atta
     codec = FrameCodec()
     events = list(drive_events(drive, track, codec))
     return run_events(out, speed, lambda channel, port, d: demo_config_text(d, channel, port),
-                      events, specs, nmea_filter, announce, device_gone)
+                      events, specs, nmea_filter, announce, device_gone=device_gone)
 
 
 ConfigText = Callable[[str, str, Path], str]
@@ -246,28 +254,39 @@ class PtyGps:
         self.unplug()
 
 
-def run_events(out: Path, speed: float, config_text: ConfigText, events: list[Event],
+def run_events(out: Path, speed: float, config_text: ConfigText, events: Iterable[Event],
                specs: list[attacks.AttackSpec],
                nmea_filter: Callable[[float, bytes], bytes | None] | None = None,
                announce: bool = True,
+               make_capture: Callable[[FrameCodec, ScaledClock], AlertCapture] = AlertCapture,
                device_gone: Sequence[tuple[float, float]] = ()) -> ScenarioResult:
-    """Replay ``events`` (CAN frames and NMEA epochs) into an in-process daemon.
-
-    ``device_gone``: (from, to) drive seconds during which the GPS device does not exist.
-    """
+    """Replay ``events`` (CAN frames and NMEA epochs, in time order; an iterator is consumed
+    lazily) into an in-process daemon. ``make_capture`` builds the listener on the bus (the
+    default ``AlertCapture`` keeps every frame). ``device_gone``: (from, to) drive seconds
+    during which the GPS device does not exist."""
     out = out.resolve()
+    stream = iter(events)
+    first = next(stream)
+    last = [first]
+
+    def tracked() -> Iterator[Event]:
+        yield first
+        for event in stream:
+            last[0] = event
+            yield event
+
     out.mkdir(parents=True, exist_ok=True)
     gps = PtyGps(out / "gps0")
     channel = f"gpsguard-demo-{os.getpid()}-{threading.get_ident()}"
     config_path = out / "demo.toml"
     config_path.write_text(config_text(channel, str(gps.link), out))
     config = load_config(config_path)
-    start_s = events[0].t_s
+    start_s = first.t_s
     clock = ScaledClock(start_s, speed)
     codec = FrameCodec(None, config.output.alert_id, config.output.status_id)
     sender = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     listener_bus = can.Bus(interface="virtual", channel=channel)
-    capture = AlertCapture(codec, clock)
+    capture = make_capture(codec, clock)
     notifier = can.Notifier(listener_bus, [capture])
     daemon_bus = can.Bus(can_filters=input_decoder(config).filters(), **config.can.bus_kwargs())
     daemon = build_daemon(config, daemon_bus, clock)
@@ -297,7 +316,7 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: list[Ev
     stamp = _ClockStamp(clock, start_s)
     logging.getLogger("gpsguard").addFilter(stamp)
     try:
-        stats = replayer.run(iter(events), start_s, start_s)
+        stats = replayer.run(tracked(), start_s, start_s)
         _wait(clock, 1.5)
     finally:
         logging.getLogger("gpsguard").removeFilter(stamp)
@@ -308,9 +327,9 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: list[Ev
             bus.shutdown()
         gps.close()
     outcomes, false_alarms = score(specs, capture.onsets(), start_s)
-    facts = {"frames": stats.frames, "epochs": stats.epochs, "status_frames": len(capture.status),
-             "alert_frames": len(capture.alerts), "fault_dir": str(config.log.dir),
-             "duration_s": float(events[-1].t_s - start_s), "speed": speed,
+    facts = {"frames": stats.frames, "epochs": stats.epochs, "status_frames": capture.status_frames,
+             "alert_frames": capture.alert_frames, "fault_dir": str(config.log.dir),
+             "duration_s": float(last[0].t_s - start_s), "speed": speed,
              "replay_late_s": stats.late_s, "gps_source": daemon.gps.stats,
              "nmea_bad": dict(daemon.nmea.stats.bad_by_kind),
              "nmea_garbage_bytes": daemon.nmea.stats.garbage_bytes}

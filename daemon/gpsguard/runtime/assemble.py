@@ -66,7 +66,8 @@ def gps_source(config: Config, clock: Clock) -> GpsSource:
 
 def build_daemon(config: Config, bus: can.BusABC, clock: Clock, watchdog_usec: str | None = None,
                  notify_socket: str | None = None, gps: GpsSource | None = None) -> Daemon:
-    """The daemon for ``config``; ``gps`` defaults to the configured source (``gps_source``)."""
+    """The daemon for ``config`` on ``bus`` (reopened with ``open_bus`` after a receive error);
+    ``gps`` defaults to the configured source (``gps_source``)."""
     decoder = input_decoder(config)
     model, monitor, calibration_path = detector_parts(config)
     pipeline = LivePipeline(monitor, model, config.can.speed.stale_after_s,
@@ -86,7 +87,7 @@ def build_daemon(config: Config, bus: can.BusABC, clock: Clock, watchdog_usec: s
     gps = gps if gps is not None else gps_source(config, clock)
     return Daemon(bus, gps, pipeline, decoder, codec, recorder, clock,
                   SystemdNotifier(notify_socket), config.gps.stale_after_s, schedule,
-                  lambda: new_event_id(clock.wall()), store)
+                  lambda: new_event_id(clock.wall()), store, lambda: open_bus(config, decoder))
 
 
 def systemd_environment() -> tuple[str | None, str | None]:

@@ -1,15 +1,15 @@
 """The daemon shell: open the endpoints, then loop receive → core → publish.
 
-Two small reader threads (python-can's Notifier for the bus, one for the GPS source)
-hand what they receive, stamped with the daemon clock, to the main loop, which owns
-everything else — the pipeline, the frames it sends, the fault log — so no state is shared
-between threads. NMEA bytes and errors go on a bounded queue that wakes the loop. CAN
-frames go on a bounded inbox that does not: the loop takes them all before anything else
-it does, and is woken by a frame only while a GPS epoch waits for one. So at 100 Hz CAN
-the loop wakes for the GPS and its deadlines, not for every frame. Periodic work (STATUS
-at 1 Hz, ALERT at ``alert_rate_hz`` while an alarm is active, the NMEA epoch timeout while
-an epoch is open, freeze-frame writing, the systemd watchdog, saving the adaptive state)
-runs from absolute deadlines on the daemon clock.
+Two small reader threads (``can_link.CanLink`` for the bus, which also reopens it after
+a receive error, and one for the GPS source) hand what they receive, stamped with the
+daemon clock, to the main loop, which owns everything else — the pipeline, the frames it
+sends, the fault log — so no state is shared between threads. NMEA bytes and errors go on
+a bounded queue that wakes the loop. CAN frames go on a bounded inbox that does not: the
+loop takes them all before anything else it does, and is woken by a frame only while a GPS
+epoch waits for one. So at 100 Hz CAN the loop wakes for the GPS and its deadlines, not for
+every frame. Periodic work (STATUS at 1 Hz, ALERT at ``alert_rate_hz`` while an alarm is
+active, the NMEA epoch timeout while an epoch is open, freeze-frame writing, the systemd
+watchdog, saving the adaptive state) runs from absolute deadlines on the daemon clock.
 """
 
 from __future__ import annotations
@@ -26,9 +26,10 @@ from typing import Any, Protocol
 import can
 
 from gpsguard.core.monitor import Verdict
-from gpsguard.frames import FrameCodec
+from gpsguard.frames import DaemonState, FrameCodec
 from gpsguard.nmea import GpsEpoch, NmeaReader
 from gpsguard.runtime.can_input import CanDecoder
+from gpsguard.runtime.can_link import CanLink, controller_errors
 from gpsguard.runtime.clock import Clock
 from gpsguard.runtime.events import Event, StateTracker
 from gpsguard.runtime.gps_source import GpsSource
@@ -97,8 +98,9 @@ class Daemon:
     def __init__(self, bus: can.BusABC, gps: GpsSource, pipeline: LivePipeline,
                  decoder: CanDecoder, codec: FrameCodec, recorder: Recorder, clock: Clock,
                  notifier: SystemdNotifier, gps_stale_s: float, schedule: Schedule,
-                 event_ids: Callable[[], str], state_store: StateStore | None = None) -> None:
-        self.bus = bus
+                 event_ids: Callable[[], str], state_store: StateStore | None = None,
+                 reopen_bus: Callable[[], can.BusABC] | None = None) -> None:
+        self.link = CanLink(bus, reopen_bus, self.on_message_received, self._put)
         self.gps = gps
         self.pipeline = pipeline
         self.decoder = decoder
@@ -117,6 +119,9 @@ class Daemon:
         self._waiting: deque[PlacedEpoch] = deque()
         self._can_failing = False
         self._gps_restart = False
+        self._send_failing = False
+        self._controller = "error-active"
+        self._reported = DaemonState.STARTING
         self._queue: queue.Queue[tuple[str, Any, float]] = queue.Queue(QUEUE_LIMIT)
         self._inbox: deque[tuple[can.Message, float]] = deque()
         self._want_can = False
@@ -125,7 +130,6 @@ class Daemon:
             ("status", "alert", "flush", "watchdog", "state", "drain"), math.inf)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._notifier: can.Notifier | None = None
         self._logged_bad: set[str] = set()
 
     # ---- inputs (reader threads) -------------------------------------------------------
@@ -143,11 +147,6 @@ class Daemon:
         if self._want_can:
             self._put("can_wake", None)
 
-    def on_can_error(self, exc: Exception) -> None:
-        """The receive thread hit a bus error (link down, bus-off): report it, keep trying."""
-        self._put("can_error", exc)
-        self._stop.wait(0.2)  # no busy loop while the link stays down
-
     def _read_gps(self) -> None:
         """The GPS reader thread: the source reopens a lost link itself; link changes are queued
         in order with the bytes, so the main loop sees exactly where the stream was cut."""
@@ -163,7 +162,8 @@ class Daemon:
 
     def run(self) -> int:
         """Run until ``stop()``; returns the exit status."""
-        self._notifier = can.Notifier(self.bus, [_BusListener(self)], timeout=0.1)
+        self.link.start()
+        self._threads.append(self.link.thread)
         gps_thread = threading.Thread(target=self._read_gps, name="gps-reader", daemon=True)
         gps_thread.start()
         self._threads.append(gps_thread)
@@ -194,7 +194,7 @@ class Daemon:
                 self._handle(kind, item, t_s)
         finally:
             self.notifier.notify("STOPPING=1")
-            self._notifier.stop()
+            self.link.stop()
             for thread in self._threads:  # the GPS reader closes its link within one read timeout
                 thread.join(timeout=2.0)
             self._save_state()
@@ -226,30 +226,37 @@ class Daemon:
             if self._bad_input_unlogged():
                 self._log_bad_input()
         elif kind == "can_error":
-            self.counters.extra["can_errors"] = self.counters.extra.get("can_errors", 0) + 1
+            self._count("can_errors")
             if not self._can_failing:
-                log.error("CAN receive failed: %s; retrying", item)
+                log.error("CAN receive failed: %s; waiting for the bus to come back", item)
                 self._can_failing = True
+        elif kind == "can_recovered":
+            log.warning("CAN receive recovered after %.1f s", item)
+            self._can_failing = False
+        elif kind == "can_reopened":
+            self._count("can_reopens")
+            attempts, outage_s = item
+            log.warning("CAN bus reopened (attempt %d, %.1f s after the error)", attempts,
+                        outage_s)
         elif kind == "gps_link":
             self._on_gps_link(item, t_s)
         elif kind == "gps_error":
             log.error("GPS reader stopped: %r", item)
-            self.counters.extra["gps_errors"] = self.counters.extra.get("gps_errors", 0) + 1
+            self._count("gps_errors")
 
     def _on_gps_link(self, up: bool, t_s: float) -> None:
         """The GPS link went down or came back (``t_s``: when the reader thread noticed)."""
         if up:
             return
-        self.counters.extra["gps_link_lost"] = self.counters.extra.get("gps_link_lost", 0) + 1
+        self._count("gps_link_lost")
         for epoch in self.nmea.link_lost():
             self._on_epoch(epoch)
         self._gps_restart = True
         self.states.gps_link_lost(t_s)
 
     def _on_can(self, msg: can.Message, receipt_s: float) -> None:
-        if self._can_failing:
-            log.warning("CAN receive recovered")
-            self._can_failing = False
+        if msg.is_error_frame:
+            self._on_error_frame(msg)
         t_s = self.can_time.update(msg.timestamp, receipt_s)
         self.recorder.on_can(msg, t_s)
         samples = self.decoder.decode(msg)
@@ -276,6 +283,24 @@ class Daemon:
                     self._logged_bad.add(f"{source}:{kind}")
                     log.warning("bad %s (%s), dropped; further ones are only counted: %r",
                                 source, kind, example)
+
+    def _on_error_frame(self, msg: can.Message) -> None:
+        """Controller state from error frames: counted, logged on each change of state."""
+        for kind in controller_errors(msg):
+            self._count(f"can_{kind}".replace("-", "_"))
+            state = "error-active" if kind == "restarted" else kind
+            if state == self._controller:
+                continue
+            self._controller = state
+            if state == "bus-off":
+                log.error("CAN controller bus-off: no frames until it restarts (restart-ms)")
+            elif state == "error-passive":
+                log.warning("CAN controller error-passive")
+            else:
+                log.warning("CAN controller error-active again (%s)", kind)
+
+    def _count(self, name: str) -> None:
+        self.counters.extra[name] = self.counters.extra.get(name, 0) + 1
 
     def _on_epoch(self, epoch: GpsEpoch) -> None:
         self.recorder.on_nmea(epoch.raw_lines, epoch.receive_s)
@@ -376,6 +401,10 @@ class Daemon:
         return self.codec.alert(attack, disp, speed, eps, score, active)
 
     def _status(self) -> can.Message:
+        if self.states.state != self._reported:
+            # one line per change of what STATUS says: visible even while the bus is down
+            log.info("state %s -> %s", self._reported.label, self.states.state.label)
+            self._reported = self.states.state
         return self.codec.status(self.states.state, self.nmea.stats.bad_sentences,
                                  self.decoder.bad_total,
                                  self.counters.dropped + self.counters.can_dropped,
@@ -384,23 +413,16 @@ class Daemon:
 
     def _send(self, msg: can.Message) -> None:
         try:
-            self.bus.send(msg)
-        except can.CanError as exc:
-            self.counters.extra["send_errors"] = self.counters.extra.get("send_errors", 0) + 1
-            log.error("cannot send %s: %s", hex(msg.arbitration_id), exc)
-
-
-class _BusListener(can.Listener):
-    """python-can Listener for the Notifier: frames and errors go to the daemon's queue."""
-
-    def __init__(self, daemon: Daemon) -> None:
-        self.daemon = daemon
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self.daemon.on_message_received(msg)
-
-    def on_error(self, exc: Exception) -> None:
-        self.daemon.on_can_error(exc)
+            self.link.send(msg)
+        except (can.CanError, OSError) as exc:
+            self._count("send_errors")
+            if not self._send_failing:  # once per outage: STATUS and ALERT keep trying
+                log.error("cannot send %s: %s", hex(msg.arbitration_id), exc)
+                self._send_failing = True
+            return
+        if self._send_failing:
+            log.warning("CAN send recovered")
+            self._send_failing = False
 
 
 def _next(deadline: float, period: float, now: float, counters: Counters) -> float:
