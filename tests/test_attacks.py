@@ -111,3 +111,50 @@ def test_draws_are_deterministic(drive: PreparedDrive) -> None:
         a = attacks.draw_attack(kind, track, np.random.default_rng([0, 1, 2]))
         b = attacks.draw_attack(kind, track, np.random.default_rng([0, 1, 2]))
         assert a == b
+
+
+def test_slow_drift_moves_at_a_constant_rate_then_holds(drive: PreparedDrive) -> None:
+    track = attack_track(drive)
+    for seed in range(5):
+        spec = attacks.draw_attack("slow-drift", track, np.random.default_rng(seed))
+        assert spec is not None
+        assert 0.1 <= spec.magnitude <= 1.0 and 60.0 <= spec.hold_s <= 300.0
+        labels = spoof(drive, spec)
+        t = drive.epoch_t_s
+        during = (t > spec.onset_s + 1e-6) & (t <= spec.end_s - 1e-6)
+        after = t > spec.end_s + 0.1 + 1e-6
+        # every epoch of the drift has a displacement 0.1 × rate off; afterwards none
+        assert labels.attacked[during].all() and not labels.attacked[after].any()
+        assert labels.offset[during | after].all() and not labels.offset[t <= spec.onset_s].any()
+        oe, on = attacks.offsets(spec, t, t * 0, t * 0)
+        rate = np.hypot(np.diff(oe), np.diff(on))[during[1:]] / 0.1
+        assert rate == pytest.approx(spec.magnitude, rel=1e-4)
+        assert np.hypot(oe[-1], on[-1]) == pytest.approx(spec.magnitude * spec.hold_s, rel=1e-6)
+
+
+def test_drift_rate_can_be_fixed_without_changing_the_draw(drive: PreparedDrive) -> None:
+    track = attack_track(drive)
+    drawn = attacks.draw_attack("slow-drift", track, np.random.default_rng(7))
+    fixed = attacks.draw_attack("slow-drift", track, np.random.default_rng(7), drift_mps=0.5)
+    assert drawn is not None and fixed is not None
+    assert fixed.magnitude == 0.5 and fixed.drift_mps == 0.5
+    assert (fixed.onset_s, fixed.hold_s, fixed.direction_rad) == (
+        drawn.onset_s, drawn.hold_s, drawn.direction_rad)
+    with pytest.raises(ValueError, match="positive"):
+        attacks.draw_attack("slow-drift", track, np.random.default_rng(7), drift_mps=0.0)
+
+
+def test_stealthy_drift_steps_just_under_epsilon(drive: PreparedDrive) -> None:
+    track = attack_track(drive)
+    with pytest.raises(ValueError, match="epsilon"):
+        attacks.draw_attack("stealthy-drift", track, np.random.default_rng(0))
+    spec = attacks.draw_attack("stealthy-drift", track, np.random.default_rng(0), epsilon_m=0.12)
+    assert spec is not None
+    assert spec.magnitude == pytest.approx(attacks.STEALTH_FRACTION * 0.12)
+    t = drive.epoch_t_s
+    oe, on = attacks.offsets(spec, t, t * 0, t * 0)
+    steps = np.hypot(np.diff(oe), np.diff(on))
+    assert steps.max() == pytest.approx(0.9 * 0.12, rel=1e-4)
+    assert steps.max() < 0.12
+    labels = spoof(drive, spec)
+    assert labels.offset[t > spec.end_s].all()

@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 from gpsguard.cli import main
-from gpsguard_tools.replay_cli import ReplayArgumentError, parse_attack
+from gpsguard_tools.replay_cli import ReplayArgumentError, parse_attack, plan_attacks
+from gpsguard_tools.synth import synthesize_drive
 
 FIXTURE = Path(__file__).parent / "data" / "comma2k19-rav4"
 
@@ -25,6 +26,22 @@ def test_attack_arguments_parse_and_fail_loudly() -> None:
         parse_attack("stop:at=3")
     with pytest.raises(ReplayArgumentError, match="onset must be a number"):
         parse_attack("stop:onset=soon")
+
+
+def test_drift_attacks_are_planned_with_a_fixed_rate_or_the_bundled_epsilon() -> None:
+    from gpsguard.artifacts import bundled_path, load_calibration, load_model
+
+    drive = synthesize_drive(5, 7.0)  # room for the longest drift (60 + 300 + 5 s)
+    slow, stealthy, given = plan_attacks(
+        drive, [parse_attack("slow-drift"), parse_attack("stealthy-drift:onset=70"),
+                parse_attack("slow-drift:magnitude=0.3,duration=40")], seed=1, drift_mps=0.5)
+    assert slow.kind == "slow-drift" and slow.drift_mps == 0.5
+    cal = load_calibration(bundled_path("calibration.json"), load_model(bundled_path("model.npz")))
+    assert stealthy.magnitude == pytest.approx(0.9 * cal.epsilon_sigmas * cal.sigma0_m)
+    assert stealthy.onset_s - float(drive.gps_t_s[0]) == pytest.approx(70.0, abs=0.2)
+    assert given.drift_mps == 0.3 and given.hold_s == 40.0
+    with pytest.raises(ReplayArgumentError, match="magnitude must be positive"):
+        plan_attacks(drive, [parse_attack("slow-drift:magnitude=-1")], seed=1)
 
 
 def test_a_session_replays_with_an_attack_and_writes_its_labels(tmp_path: Path) -> None:

@@ -14,6 +14,13 @@ fix, to add to the clean position. Ranges (docs/attacks.md):
 - small-bias: x and y each shifted by 1 m per GPS epoch (signs drawn) for 101 epochs,
   then the offset is held to the end of the drive. ``small-bias-scaled`` steps
   0.79 × the static displacement threshold per epoch instead (the paper's 1.41/1.79).
+- slow-drift: beyond the paper. The position drifts at a constant 0.1–1 m/s in a random
+  direction (uniform in 0–360°) for 60–300 s, then the offset is held to the end of the
+  drive. ``magnitude`` is the rate (m/s).
+- stealthy-drift: a drift that keeps every per-epoch displacement error just under the
+  adaptive detector's ε: it moves ``STEALTH_FRACTION`` × ε per GPS epoch, with ε the
+  calibration's ε0 = k·σ0 (what a spoofer who knew the detector would aim under; ε moves
+  very little from ε0 because n0 is large). Random direction, 60–300 s, then held.
 
 Onsets fall at least 60 s after the start and the attack ends at least 5 s before the end.
 """
@@ -28,8 +35,14 @@ from numpy.typing import NDArray
 
 F64 = NDArray[np.float64]
 
-ATTACK_KINDS = ("turn-by-turn", "stop", "overshoot", "small-bias", "small-bias-scaled")
+ATTACK_KINDS = ("turn-by-turn", "stop", "overshoot", "small-bias", "small-bias-scaled",
+                "slow-drift", "stealthy-drift")
 PAPER_ATTACKS = ("turn-by-turn", "stop", "overshoot", "small-bias")
+DRIFT_ATTACKS = ("slow-drift", "stealthy-drift")
+DRIFT_RATE_MPS = (0.1, 1.0)
+DRIFT_DURATION_S = (60.0, 300.0)
+STEALTH_FRACTION = 0.9
+"""stealthy-drift's step per GPS epoch as a fraction of the calibration's ε0."""
 MIN_MOVING_MPS = 5.0
 SMALL_BIAS_STEPS = 101
 LEAD_IN_S = 60.0
@@ -50,17 +63,30 @@ class AttackSpec:
     hold_s: float
     magnitude: float
     """turn-by-turn: deviation (deg, signed, + = left); stop: target speed (m/s);
-    overshoot: unused (0); small-bias: step per axis (m)."""
+    overshoot: unused (0); small-bias: step per axis (m); slow-drift: rate (m/s);
+    stealthy-drift: step per GPS epoch (m)."""
     direction_rad: float = 0.0
-    """stop: heading of the fake drive-off (CCW from east); small-bias: step direction."""
+    """stop: heading of the fake drive-off (CCW from east); small-bias, drifts: direction."""
     epoch_s: float = 0.1
 
     @property
     def end_s(self) -> float:
         """Time the spoofed displacement stops differing (small-bias: the last step)."""
+        if self.kind in DRIFT_ATTACKS:
+            return self.onset_s + self.hold_s
         if self.kind.startswith("small-bias"):
             return self.onset_s + SMALL_BIAS_STEPS * self.epoch_s
         return self.onset_s + self.ramp_s + self.hold_s
+
+
+    @property
+    def drift_mps(self) -> float:
+        """A drift's rate (m/s); 0 for the other attacks."""
+        if self.kind == "slow-drift":
+            return self.magnitude
+        if self.kind == "stealthy-drift":
+            return self.magnitude / self.epoch_s
+        return 0.0
 
 
 @dataclass(frozen=True)
@@ -75,9 +101,17 @@ class Track:
     epoch_s: float
 
 
+
 def draw_attack(kind: str, track: Track, rng: np.random.Generator,
-                scaled_step_m: float | None = None) -> AttackSpec | None:
-    """Draw one instance of ``kind``; None when the drive has no eligible onset."""
+                scaled_step_m: float | None = None, epsilon_m: float | None = None,
+                drift_mps: float | None = None) -> AttackSpec | None:
+    """Draw one instance of ``kind``; None when the drive has no eligible onset.
+
+    ``scaled_step_m`` is small-bias-scaled's step, ``epsilon_m`` the calibration's ε0 for
+    stealthy-drift; ``drift_mps`` fixes slow-drift's rate instead of drawing it.
+    """
+    if kind in DRIFT_ATTACKS:
+        return _draw_drift(kind, track, rng, epsilon_m, drift_mps)
     if kind == "turn-by-turn":
         ramp, hold = rng.uniform(1.0, 3.0), rng.uniform(5.0, 30.0)
         deviation = rng.uniform(30.0, 90.0) * rng.choice([-1.0, 1.0])
@@ -122,10 +156,32 @@ def offsets(spec: AttackSpec, t_s: F64, east_m: F64, north_m: F64,
         return _overshoot_offsets(spec, t_s, se, sn)
     if spec.kind == "stop":
         return _stop_offsets(spec, t_s)
+    if spec.kind in DRIFT_ATTACKS:
+        distance = spec.drift_mps * np.clip(t_s - spec.onset_s, 0.0, spec.hold_s)
+        return (distance * math.cos(spec.direction_rad),
+                distance * math.sin(spec.direction_rad))
     steps = np.clip((t_s - spec.onset_s) / spec.epoch_s, 0.0, SMALL_BIAS_STEPS)
     step = spec.magnitude * math.sqrt(2.0)
     return (steps * step * math.cos(spec.direction_rad),
             steps * step * math.sin(spec.direction_rad))
+
+
+def _draw_drift(kind: str, track: Track, rng: np.random.Generator, epsilon_m: float | None,
+                drift_mps: float | None) -> AttackSpec | None:
+    rate = rng.uniform(*DRIFT_RATE_MPS)
+    duration = rng.uniform(*DRIFT_DURATION_S)
+    direction = rng.uniform(0.0, math.tau)
+    if kind == "slow-drift":
+        magnitude = rate if drift_mps is None else drift_mps
+        if magnitude <= 0:
+            raise ValueError(f"slow-drift: the rate must be positive, got {magnitude} m/s")
+    else:
+        if epsilon_m is None or epsilon_m <= 0:
+            raise ValueError("stealthy-drift needs the calibration's epsilon (k × sigma0)")
+        magnitude = STEALTH_FRACTION * epsilon_m
+    onset = _any_onset(track, duration, rng)
+    return None if onset is None else AttackSpec(kind, onset, 0.0, duration, magnitude,
+                                                 direction, track.epoch_s)
 
 
 def _smoothstep(x: F64) -> F64:

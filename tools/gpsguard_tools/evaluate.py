@@ -4,6 +4,9 @@ For each attack type, every session × repeat gets one attack instance at a rand
 (seeded from ``(seed, session, attack, repeat)``); every detector row runs over the whole
 spoofed session. Per run: per-epoch accuracy, sensitivity, specificity and AUC over all
 epochs with a GPS fix, and the detection delay (onset → first flagged attacked epoch).
+On the offset label (the position is spoofed) the monitor's alarm — latched or not — gives
+``offset_sensitivity``/``offset_specificity`` and the alarm delay (onset → first alarm),
+which is the detection delay reported for the drift attacks.
 Clean runs give false alarms per hour (alarm onsets per hour of driving).
 Sessions are spread over ``jobs`` worker processes; each worker caches its prepared drives.
 """
@@ -50,6 +53,8 @@ class EvalSetup:
     attack_kinds: tuple[str, ...]
     repeats: int
     seed: int
+    drift_mps: float | None = None
+    """slow-drift's rate when fixed (``--drift-mps``); None = drawn per run."""
 
 
 @dataclass
@@ -90,6 +95,10 @@ class Rows:
     def scaled_step_m(self) -> float | None:
         threshold = self.cal_mlp.displacement_threshold_m
         return SCALED_RATIO * threshold if threshold < 1.41 else None
+
+    def epsilon_m(self) -> float:
+        """The calibration's ε0 = k·σ0, what stealthy-drift stays under."""
+        return self.cal_mlp.epsilon_sigmas * self.cal_mlp.sigma0_m
 
     def build(self) -> dict[str, tuple[str, Callable[[], EpochMonitor]]]:
         """Row name → (predictor key, monitor factory)."""
@@ -156,7 +165,7 @@ def run_task(setup: EvalSetup, session_index: int, path: str, attack: str) -> Ta
     if attack == CLEAN:
         for row, (key, factory) in factories.items():
             run = run_monitor(factory(), prepared, bodies[key], clean)
-            result.clean_alarms[row] = alarm_onsets(run.flagged, run.decided)
+            result.clean_alarms[row] = alarm_onsets(run.alarmed, run.decided)
             result.epochs += len(clean)
         result.clean_hours = float(prepared.epoch_t_s[-1] - prepared.t0_s) / 3600.0
         return result
@@ -170,7 +179,8 @@ def run_task(setup: EvalSetup, session_index: int, path: str, attack: str) -> Ta
             # only run when the static threshold is below the paper's 1.41 m step
             spec = None
         else:
-            spec = attacks.draw_attack(attack, track, rng, scaled)
+            spec = attacks.draw_attack(attack, track, rng, scaled, rows.epsilon_m(),
+                                       setup.drift_mps)
         if spec is None:
             result.records += [RunRecord(r, attack, prepared.name, repeat, False)
                                for r in factories]
@@ -182,7 +192,7 @@ def run_task(setup: EvalSetup, session_index: int, path: str, attack: str) -> Ta
         for row, (key, factory) in factories.items():
             run = run_monitor(factory(), prepared, bodies[key], spoofed)
             m = run_metrics(run.decided | has_fix, labels.attacked, run.flagged, run.score,
-                            prepared.epoch_t_s, spec.onset_s)
+                            prepared.epoch_t_s, spec.onset_s, labels.offset, run.alarmed)
             result.records.append(RunRecord(row, attack, prepared.name, repeat, True,
                                             dict(m.__dict__)))
             scored = has_fix
@@ -220,11 +230,12 @@ def evaluate(session_paths: Sequence[Path], setup: EvalSetup, jobs: int,
 
 
 def default_setup(model: Path | None, calibration: Path | None, repeats: int, seed: int,
-                  attack_kinds: Sequence[str] | None = None) -> EvalSetup:
+                  attack_kinds: Sequence[str] | None = None,
+                  drift_mps: float | None = None) -> EvalSetup:
     model_path = model or bundled_path("model.npz")
     calibration_path = calibration or bundled_path("calibration.json")
     kinds = tuple(attack_kinds) if attack_kinds else attacks.ATTACK_KINDS
-    return EvalSetup(model_path, calibration_path, kinds, repeats, seed)
+    return EvalSetup(model_path, calibration_path, kinds, repeats, seed, drift_mps)
 
 
 def default_jobs() -> int:

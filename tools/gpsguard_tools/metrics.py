@@ -19,6 +19,12 @@ class RunMetrics:
     """Onset → first flagged attacked epoch; NaN when the attack was never flagged."""
     attacked_epochs: int
     scored_epochs: int
+    offset_sensitivity: float = math.nan
+    """Fraction of the epochs whose position is spoofed (offset label) that raise the alarm."""
+    offset_specificity: float = math.nan
+    alarm_delay_s: float = math.nan
+    """Onset → first alarm on an epoch whose position is spoofed; NaN when never alarmed."""
+    offset_epochs: int = 0
 
 
 def roc_auc(labels: NDArray[np.bool_], scores: NDArray[np.float64]) -> float:
@@ -40,8 +46,15 @@ def roc_auc(labels: NDArray[np.bool_], scores: NDArray[np.float64]) -> float:
 
 def run_metrics(scored: NDArray[np.bool_], attacked: NDArray[np.bool_],
                 flagged: NDArray[np.bool_], scores: NDArray[np.float64],
-                epoch_t_s: NDArray[np.float64], onset_s: float) -> RunMetrics:
-    """Metrics over the ``scored`` epochs (those with a GPS fix) of one run."""
+                epoch_t_s: NDArray[np.float64], onset_s: float,
+                offset: NDArray[np.bool_] | None = None,
+                alarmed: NDArray[np.bool_] | None = None) -> RunMetrics:
+    """Metrics over the ``scored`` epochs (those with a GPS fix) of one run.
+
+    ``attacked``/``flagged`` are the paper's per-epoch label and verdict; ``offset`` (the
+    position is spoofed) and ``alarmed`` (the monitor's alarm, latched or not) give the
+    offset metrics. Without them the offset metrics are NaN.
+    """
     y = attacked[scored]
     f = flagged[scored]
     tp = int(np.sum(y & f))
@@ -49,6 +62,15 @@ def run_metrics(scored: NDArray[np.bool_], attacked: NDArray[np.bool_],
     pos, neg = int(y.sum()), int((~y).sum())
     hits = np.flatnonzero(attacked & flagged & scored)
     delay = float(epoch_t_s[hits[0]] - onset_s) if hits.size else math.nan
+    off_sens = off_spec = alarm_delay = math.nan
+    off_pos = 0
+    if offset is not None and alarmed is not None:
+        o, a = offset[scored], alarmed[scored]
+        off_pos, off_neg = int(o.sum()), int((~o).sum())
+        off_sens = int(np.sum(o & a)) / off_pos if off_pos else math.nan
+        off_spec = int(np.sum(~o & ~a)) / off_neg if off_neg else math.nan
+        first = np.flatnonzero(offset & alarmed & scored)
+        alarm_delay = float(epoch_t_s[first[0]] - onset_s) if first.size else math.nan
     return RunMetrics(
         accuracy=(tp + tn) / max(1, y.size),
         sensitivity=tp / pos if pos else math.nan,
@@ -57,6 +79,10 @@ def run_metrics(scored: NDArray[np.bool_], attacked: NDArray[np.bool_],
         detection_delay_s=delay,
         attacked_epochs=pos,
         scored_epochs=int(y.size),
+        offset_sensitivity=off_sens,
+        offset_specificity=off_spec,
+        alarm_delay_s=alarm_delay,
+        offset_epochs=off_pos,
     )
 
 

@@ -131,6 +131,9 @@ class RunResult:
 
     decided: NDArray[np.bool_]
     flagged: NDArray[np.bool_]
+    """The per-epoch verdict (the paper's sense: this epoch's displacement is spoofed)."""
+    alarmed: NDArray[np.bool_]
+    """The alarm the monitor raises: the per-epoch verdict or a latched alarm."""
     score: NDArray[np.float64]
     attack: NDArray[np.int8]
 
@@ -155,11 +158,13 @@ def run_monitor(monitor: EpochMonitor, prepared: PreparedDrive,
     n = len(fixes)
     decided = np.zeros(n, dtype=bool)
     flagged = np.zeros(n, dtype=bool)
+    alarmed = np.zeros(n, dtype=bool)
     score = np.zeros(n)
     attack = np.zeros(n, dtype=np.int8)
     for k, _, verdict in monitor_verdicts(monitor, prepared, bodies, fixes):
         decided[k] = True
         flagged[k] = verdict.anomalous
+        alarmed[k] = verdict.alarm
         score[k] = verdict.score
         attack[k] = int(verdict.attack)
-    return RunResult(decided, flagged, score, attack)
+    return RunResult(decided, flagged, alarmed, score, attack)

@@ -2,8 +2,11 @@
 
 ``--attack TYPE[:onset=S,duration=S,magnitude=X]``: what is not given is drawn (seeded)
 from the attack's documented ranges; onset is seconds from the session start, duration the
-attack's length (ramp + hold; small-bias: its 101 steps always), magnitude the deviation
-(deg, turn-by-turn), target speed (m/s, stop) or step per axis (m, small-bias).
+attack's length (ramp + hold; small-bias: its 101 steps always; drifts: how long the
+position drifts before the offset is held), magnitude the deviation (deg, turn-by-turn),
+target speed (m/s, stop), step per axis (m, small-bias), rate (m/s, slow-drift) or step
+per GPS epoch (m, stealthy-drift). ``--drift-mps`` fixes slow-drift's rate for every
+slow-drift request. stealthy-drift's step is 0.9 × the bundled calibration's ε0.
 """
 
 from __future__ import annotations
@@ -51,28 +54,29 @@ def parse_attack(text: str) -> tuple[str, dict[str, float]]:
 
 
 def plan_attacks(drive: Drive, requests: list[tuple[str, dict[str, float]]],
-                 seed: int) -> list[attacks.AttackSpec]:
+                 seed: int, drift_mps: float | None = None) -> list[attacks.AttackSpec]:
     """One AttackSpec per request, parameters given or drawn."""
     track = attack_track(prepare_drive(drive))
     t0 = float(track.epoch_t_s[0])
     specs = []
     for i, (kind, params) in enumerate(requests):
         rng = np.random.default_rng([seed, i])
-        spec = attacks.draw_attack(kind, track, rng, _scaled_step_m())
+        spec = _draw(kind, track, rng, drift_mps)
         if spec is None:
             raise ReplayArgumentError(f"--attack {kind}: the session has no eligible onset")
         specs.append(_override(spec, params, t0))
     return specs
 
 
-def _scaled_step_m() -> float:
-    """small-bias-scaled's step: 0.79 × the bundled static displacement threshold."""
+def _draw(kind: str, track: attacks.Track, rng: np.random.Generator,
+          drift_mps: float | None) -> attacks.AttackSpec | None:
+    """draw_attack with the bundled calibration's small-bias-scaled step and ε0."""
     from gpsguard.artifacts import bundled_path, load_calibration, load_model
     from gpsguard_tools.evaluate import SCALED_RATIO
 
-    model = load_model(bundled_path("model.npz"))
-    return SCALED_RATIO * load_calibration(bundled_path("calibration.json"),
-                                           model).displacement_threshold_m
+    cal = load_calibration(bundled_path("calibration.json"), load_model(bundled_path("model.npz")))
+    return attacks.draw_attack(kind, track, rng, SCALED_RATIO * cal.displacement_threshold_m,
+                               cal.epsilon_sigmas * cal.sigma0_m, drift_mps)
 
 
 def attacked_track(drive: Drive, specs: list[attacks.AttackSpec], rate_hz: float) -> GpsTrack:
@@ -121,7 +125,8 @@ def session_events(drive: Drive, track: GpsTrack, codec: FrameCodec) -> Iterator
 
 def log_events(log_path: Path, nmea_path: Path | None,
                attack_requests: list[tuple[str, dict[str, float]]] | None = None,
-               seed: int = 0) -> tuple[list[Event], list[attacks.AttackSpec]]:
+               seed: int = 0, drift_mps: float | None = None
+               ) -> tuple[list[Event], list[attacks.AttackSpec]]:
     """A recorded CAN log (candump .log, .asc, .blf) merged with an NMEA file by time.
 
     NMEA epochs are placed by their UTC time when the log's timestamps are unix times
@@ -140,7 +145,7 @@ def log_events(log_path: Path, nmea_path: Path | None,
     if fixes is not None:
         if frames[0].t_s < 1e9:
             fixes.t_s = fixes.t_s + (frames[0].t_s - fixes.t_s[0])
-        specs = _plan_on_fixes(fixes, attack_requests or [], seed)
+        specs = _plan_on_fixes(fixes, attack_requests or [], seed, drift_mps)
         nmea = _render(fixes, specs)
     return list(heapq.merge(frames, [Event(t, 2, "nmea", d) for t, d in nmea])), specs
 
@@ -166,7 +171,7 @@ def _nmea_fixes(path: Path) -> GpsTrack:
 
 
 def _plan_on_fixes(fixes: GpsTrack, requests: list[tuple[str, dict[str, float]]],
-                   seed: int) -> list[attacks.AttackSpec]:
+                   seed: int, drift_mps: float | None) -> list[attacks.AttackSpec]:
     if not requests:
         return []
     from gpsguard.core.geo import LocalFrame
@@ -178,8 +183,7 @@ def _plan_on_fixes(fixes: GpsTrack, requests: list[tuple[str, dict[str, float]]]
     track = attacks.Track(fixes.t_s, fixes.speed_mps, course, max(0.1, period))
     specs = []
     for i, (kind, params) in enumerate(requests):
-        spec = attacks.draw_attack(kind, _short_drive(track), np.random.default_rng([seed, i]),
-                                   _scaled_step_m())
+        spec = _draw(kind, _short_drive(track), np.random.default_rng([seed, i]), drift_mps)
         if spec is None:
             raise ReplayArgumentError(f"--attack {kind}: the recording has no eligible onset")
         specs.append(_override(spec, params, float(fixes.t_s[0])))
@@ -201,8 +205,12 @@ def _override(spec: attacks.AttackSpec, params: dict[str, float], t0: float) -> 
     if "onset" in params:
         spec = dataclasses.replace(spec, onset_s=t0 + params["onset"])
     if "duration" in params and not spec.kind.startswith("small-bias"):
+        if params["duration"] <= 0:
+            raise ReplayArgumentError(f"--attack {spec.kind}: duration must be positive")
         spec = dataclasses.replace(spec, hold_s=max(0.0, params["duration"] - spec.ramp_s))
     if "magnitude" in params:
+        if spec.kind in attacks.DRIFT_ATTACKS and params["magnitude"] <= 0:
+            raise ReplayArgumentError(f"--attack {spec.kind}: magnitude must be positive")
         spec = dataclasses.replace(spec, magnitude=params["magnitude"])
     return spec
 

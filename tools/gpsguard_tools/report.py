@@ -12,11 +12,13 @@ from typing import Any
 
 import numpy as np
 
+from gpsguard_tools.attacks import DRIFT_ATTACKS
 from gpsguard_tools.evaluate import ROWS, TaskResult
 from gpsguard_tools.metrics import median, summarise
 
 PAPER_TABLE2 = {"turn-by-turn": 98.62, "stop": 99.96, "overshoot": 99.88, "small-bias": 98.38}
-METRICS = ("accuracy", "sensitivity", "specificity", "auc")
+METRICS = ("accuracy", "sensitivity", "specificity", "auc", "offset_sensitivity",
+           "offset_specificity")
 
 
 def build_report(results: Sequence[TaskResult], profile: str, sessions: Sequence[str],
@@ -35,10 +37,13 @@ def build_report(results: Sequence[TaskResult], profile: str, sessions: Sequence
         for attack in attack_kinds:
             runs = by_key.get((row, attack), [])
             entry: dict[str, Any] = {m: summarise([r[m] for r in runs]) for m in METRICS}
-            entry["detection_delay_s"] = {"median": median([r["detection_delay_s"] for r in runs])}
+            # a drift is found by the alarm, not by one epoch's displacement
+            delay_key = "alarm_delay_s" if attack in DRIFT_ATTACKS else "detection_delay_s"
+            entry["detection_delay_s"] = {"median": median([r[delay_key] for r in runs])}
+            entry["alarm_delay_s"] = {"median": median([r["alarm_delay_s"] for r in runs])}
             entry["runs"] = len(runs)
             entry["not_applicable"] = not_applicable.get((row, attack), 0)
-            entry["missed_runs"] = sum(1 for r in runs if math.isnan(r["detection_delay_s"]))
+            entry["missed_runs"] = sum(1 for r in runs if math.isnan(r[delay_key]))
             detectors[row][attack] = entry
     hours = sum(r.clean_hours for r in results)
     alarms: dict[str, int] = defaultdict(int)
@@ -72,10 +77,12 @@ def report_markdown(report: dict[str, Any]) -> str:
     lines = [f"# Evaluation — profile {report['profile']}", "",
              f"Sessions: {', '.join(report['sessions'])}; {report.get('repeats')} repeats, "
              f"seed {report.get('seed')}.", "",
-             "Accuracy / sensitivity / specificity in % (mean ± std over runs), AUC, "
-             "median detection delay.", ""]
+             "Accuracy / sensitivity / specificity in % (mean ± std over runs) on the paper's "
+             "label (this epoch's displacement is spoofed), AUC, median detection delay "
+             "(drift attacks: onset to the first alarm); offset sensitivity: % of the "
+             "epochs whose position is spoofed that raise the alarm.", ""]
     lines += ["| detector | attack | accuracy | sensitivity | specificity | AUC | delay (s) |"
-              " runs | missed |", "|---|---|---|---|---|---|---|---|---|"]
+              " offset sens. | runs | missed |", "|---|---|---|---|---|---|---|---|---|---|"]
     for row, per_attack in report["detectors"].items():
         for attack in attacks:
             e = per_attack[attack]
@@ -84,7 +91,8 @@ def report_markdown(report: dict[str, Any]) -> str:
             lines.append(f"| {row} | {attack} | {_pct(e['accuracy'])} | {_pct(e['sensitivity'])}"
                          f" | {_pct(e['specificity'])} | "
                          f"{'n/a' if auc is None else f'{auc:.4f}'} | "
-                         f"{'n/a' if delay is None else f'{delay:.2f}'} | {e['runs']} | "
+                         f"{'n/a' if delay is None else f'{delay:.2f}'} | "
+                         f"{_pct(e['offset_sensitivity'])} | {e['runs']} | "
                          f"{e['missed_runs']} |")
     lines += ["", "## Against the paper's Table 2 (accuracy %)", "",
               "| attack | published | " + " | ".join(ROWS) + " |",

@@ -54,7 +54,13 @@ class Verdict:
 
     @property
     def anomalous(self) -> bool:
+        """This epoch's displacement disagrees (the paper's per-epoch verdict)."""
         return self.attack is not AttackType.NONE
+
+    @property
+    def alarm(self) -> bool:
+        """The alarm the monitor raises for this fix."""
+        return self.anomalous
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the attack draws")
     parser.add_argument("--attacks", nargs="+", choices=attacks.ATTACK_KINDS, default=None,
                         help="attack types (default: all)")
+    parser.add_argument("--drift-mps", type=float, default=None,
+                        help="fix slow-drift's rate in m/s (default: drawn from 0.1-1)")
     parser.add_argument("--report-dir", type=Path, required=True, help="where to write reports")
     parser.add_argument("--jobs", type=int, default=default_jobs(),
                         help="worker processes (default: the usable cores)")
@@ -33,7 +35,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     sessions = hdd.list_sessions(args.sessions)
-    setup = default_setup(args.model, args.calibration, args.repeats, args.seed, args.attacks)
+    if args.drift_mps is not None and not args.drift_mps > 0:
+        raise SystemExit(f"gpsguard evaluate: --drift-mps must be positive, got {args.drift_mps}")
+    setup = default_setup(args.model, args.calibration, args.repeats, args.seed, args.attacks,
+                          args.drift_mps)
     n_tasks = len(sessions) * (len(setup.attack_kinds) + 1)
     with bar(n_tasks, "evaluating", "task", args.quiet) as progress:
         results, seconds = evaluate(sessions, setup, args.jobs, lambda: progress.update(1))
@@ -41,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
     command = "gpsguard " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     report = build_report(results, profile, [s.name for s in sessions], setup.attack_kinds,
                           seconds, {"repeats": args.repeats, "seed": args.seed, "jobs": args.jobs,
+                                    "drift_mps": args.drift_mps,
                                     "model": str(setup.model_path),
                                     "calibration": str(setup.calibration_path),
                                     "command": command})

@@ -46,6 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed", type=float, default=1.0, help="times real time (default 1)")
     parser.add_argument("--attack", action="append", default=[], metavar="TYPE[:k=v,...]",
                         help="inject an attack (onset=S, duration=S, magnitude=X); repeatable")
+    parser.add_argument("--drift-mps", type=float, default=None,
+                        help="slow-drift's rate in m/s (default: drawn from 0.1-1)")
     parser.add_argument("--seed", type=int, default=0, help="seed for drawn attack parameters")
     parser.add_argument("--labels-out", type=Path, default=None, help="ground-truth epochs (JSON)")
     parser.add_argument("--loop", action="store_true", help="replay again and again")
@@ -95,13 +97,16 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _source(args: argparse.Namespace) -> tuple[Callable[[], Iterator[Event]], float, float]:
+    if args.drift_mps is not None and not args.drift_mps > 0:
+        raise ReplayArgumentError(f"--drift-mps must be positive, got {args.drift_mps}")
     if is_log(args.session):
         events, _ = log_events(args.session, args.nmea, [parse_attack(a) for a in args.attack],
-                               args.seed)
+                               args.seed, args.drift_mps)
         first, last = events[0].t_s, events[-1].t_s
         return (lambda: iter(events)), last - first, first
     drive, _ = hdd.read_drive(args.session)
-    specs = plan_attacks(drive, [parse_attack(a) for a in args.attack], args.seed)
+    specs = plan_attacks(drive, [parse_attack(a) for a in args.attack], args.seed,
+                         args.drift_mps)
     track = attacked_track(drive, specs, args.gps_rate)
     if args.labels_out:
         write_labels(args.labels_out, labels_document(drive, specs, track, args.gps_rate))
