@@ -67,8 +67,8 @@ def test_short_end_to_end_evaluate_writes_the_report(tmp_path: Path) -> None:
                  str(out), "--quiet", "--attacks", "turn-by-turn", "stop", "small-bias"]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["profile"] == "hdd-like"
-    assert set(report["detectors"]) == {"gpsguard", "paper", "static-only", "dead-reckoning",
-                                        "chi2-gate"}
+    assert set(report["detectors"]) == {"gpsguard", "gpsguard-epoch", "paper", "static-only",
+                                        "dead-reckoning", "chi2-gate"}
     for row in report["detectors"].values():
         for attack, entry in row.items():
             if entry["runs"]:
@@ -76,6 +76,9 @@ def test_short_end_to_end_evaluate_writes_the_report(tmp_path: Path) -> None:
                     assert 0.0 <= entry[metric]["mean"] <= 1.0, (attack, metric)
     small_bias = report["detectors"]["gpsguard"]["small-bias"]
     assert small_bias["runs"] == 1 and small_bias["sensitivity"]["mean"] > 0.95
+    # the held offset after the ramp: the latched alarm stays, the per-epoch one does not
+    assert small_bias["offset_sensitivity"]["mean"] > 0.95
+    assert report["detectors"]["gpsguard-epoch"]["small-bias"]["offset_sensitivity"]["mean"] < 0.5
     assert report["clean"]["gpsguard"]["false_alarms"] == 0
     assert (out / "report.md").read_text().startswith("# Evaluation")
     assert (out / "roc.png").stat().st_size > 10_000

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from gpsguard.core.consistency import ConsistencyCalibration, ErrorModel, HorizonLimits
 from gpsguard.core.detector import Calibration
 from gpsguard.core.predictor import DeadReckoningPredictor, MlpPredictor, ModelFileError, Predictor
 
@@ -115,3 +116,52 @@ def calibration_from_dict(section: dict[str, Any], where: str) -> Calibration:
 
 def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
     return asdict(cal)
+
+
+def load_consistency(path: str | Path, predictor: Predictor) -> ConsistencyCalibration:
+    """The ``predictors.<name>.consistency`` section of a calibration file, validated."""
+    document = load_calibration_document(path)
+    where = f"{path}: predictors.{predictor.name}.consistency"
+    section = document.get("predictors", {}).get(predictor.name, {}).get("consistency")
+    if section is None:
+        raise CalibrationFileError(f"{where}: missing (recalibrate with this gpsguard: "
+                                   "`gpsguard calibrate` writes it)")
+    return consistency_from_dict(section, where)
+
+
+def consistency_from_dict(section: Any, where: str) -> ConsistencyCalibration:
+    if not isinstance(section, dict):
+        raise CalibrationFileError(f"{where}: must be an object")
+    model = ErrorModel(
+        gps_noise_m=_number(section, "gps_noise_m", where, positive=True),
+        distance_sigma=_number(section, "distance_sigma", where),
+        bias_sigma_rps=_number(section, "bias_sigma_rps", where),
+        track_distance_sigma=_number(section, "track_distance_sigma", where))
+    horizons = section.get("horizons")
+    if not isinstance(horizons, list) or not horizons:
+        raise CalibrationFileError(f"{where}.horizons: must be a non-empty list")
+    limits = []
+    for i, h in enumerate(horizons):
+        at = f"{where}.horizons[{i}]"
+        if not isinstance(h, dict):
+            raise CalibrationFileError(f"{at}: must be an object")
+        limits.append(HorizonLimits(_number(h, "horizon_s", at, positive=True),
+                                    _number(h, "z_threshold", at, positive=True),
+                                    _number(h, "cusum_slack", at),
+                                    _number(h, "cusum_threshold", at, positive=True)))
+    spans = [h.horizon_s for h in limits]
+    if spans != sorted(set(spans)):
+        raise CalibrationFileError(f"{where}.horizons: horizon_s must increase, got {spans}")
+    return ConsistencyCalibration(model, tuple(limits))
+
+
+def _number(section: dict[str, Any], key: str, where: str, positive: bool = False) -> float:
+    if key not in section:
+        raise CalibrationFileError(f"{where}: missing '{key}'")
+    value = section[key]
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise CalibrationFileError(f"{where}.{key}: must be a finite number, got {value!r}")
+    if value < 0 or (positive and value == 0):
+        raise CalibrationFileError(f"{where}.{key}: must be {'positive' if positive else 'at least 0'}"
+                                   f", got {value!r}")
+    return float(value)

@@ -24,6 +24,10 @@ from numpy.typing import NDArray
 
 from gpsguard.core.detector import AdaptiveDbscan, Calibration
 from gpsguard.core.predictor import Predictor
+from gpsguard_tools.calibrate_consistency import (
+    ConsistencySamples,
+    observing_calibration,
+)
 from gpsguard_tools.prepare import PreparedDrive, epoch_fixes, monitor_verdicts, predict_bodies
 from gpsguard_tools.train import observing_monitor
 
@@ -43,26 +47,38 @@ class CleanErrors:
     """GPS displacement components (east and north) of standstill epochs."""
     standstill_offset_m: NDArray[np.float64]
     """Drift of the fixes from the standstill anchor, over standing epochs past settling."""
+    consistency: ConsistencySamples
 
 
 def clean_errors(drive: PreparedDrive, predictor: Predictor) -> CleanErrors:
     """Run an observing monitor over a clean drive and keep its errors."""
-    monitor = observing_monitor()
+    monitor = observing_monitor(observing_calibration())
     fixes = epoch_fixes(drive, drive.gps_east_m, drive.gps_north_m)
     disp: list[float] = []
     speed: list[float] = []
     still: list[float] = []
     offsets: list[float] = []
+    horizon: list[tuple[float, float, float, float]] = []
+    judged: list[tuple[float, float, float, float, float]] = []
     for _, motion, verdict in monitor_verdicts(monitor, drive, predict_bodies(drive, predictor),
                                                fixes):
         disp.append(verdict.displacement_error_m)
         speed.append(verdict.speed_error_mps)
+        if verdict.heading_known:
+            judged.append((verdict.t_s, *verdict.gps_en, *verdict.predicted_en))
+        if monitor.last_consistency is not None:
+            horizon += [(h.horizon_s, h.residual_m, h.distance_m, h.lever_m_s)
+                        for h in monitor.last_consistency.horizons]
         if motion.stationary:
             still.extend(verdict.gps_en)
             if verdict.standstill_offset_m > 0.0:
                 offsets.append(verdict.standstill_offset_m)
+    h = np.asarray(horizon, dtype=float).reshape(-1, 4)
+    j = np.asarray(judged, dtype=float).reshape(-1, 5)
+    samples = ConsistencySamples(drive.name, h[:, 0], h[:, 1], h[:, 2], h[:, 3], j[:, 0],
+                                 j[:, 1:3], j[:, 3:5])
     return CleanErrors(drive.name, np.asarray(disp), np.asarray(speed), np.asarray(still),
-                       np.asarray(offsets))
+                       np.asarray(offsets), samples)
 
 
 def loso_margin(per_session_max: Sequence[float]) -> float:
@@ -110,6 +126,21 @@ def calibrate(errors: Sequence[CleanErrors], predictor: Predictor) -> dict[str, 
         "p999_displacement_error_m": float(np.percentile(disp, 99.9)),
         "epochs_used": int(disp.size),
     }
+
+
+def consistency(errors: Sequence[CleanErrors], noise_m: float) -> dict[str, Any]:
+    """The calibration's ``consistency`` section (see ``calibrate_consistency``)."""
+    from gpsguard.core.consistency import ConsistencyCalibration
+    from gpsguard_tools.calibrate_consistency import (
+        consistency_section,
+        fit_error_model,
+        horizon_limits,
+    )
+
+    samples = [e.consistency for e in errors]
+    model = fit_error_model(samples, noise_m)
+    cal = ConsistencyCalibration(model, horizon_limits(samples, model, loso_margin))
+    return consistency_section(cal, samples)
 
 
 def gps_noise_m(errors: Sequence[CleanErrors]) -> float:

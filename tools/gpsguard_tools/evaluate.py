@@ -25,9 +25,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gpsguard.artifacts import bundled_path, load_calibration, load_calibration_document, load_model
+from gpsguard.artifacts import (
+    bundled_path,
+    load_calibration,
+    load_calibration_document,
+    load_consistency,
+    load_model,
+)
 from gpsguard.core.detector import Detector
-from gpsguard.core.monitor import GPSGUARD, PAPER, Monitor
+from gpsguard.core.monitor import GPSGUARD_EPOCH, GPSGUARD_LATCHED, PAPER, Monitor
 from gpsguard.core.predictor import DeadReckoningPredictor, Predictor
 from gpsguard_tools import attacks, hdd
 from gpsguard_tools.metrics import alarm_onsets, run_metrics
@@ -40,7 +46,7 @@ from gpsguard_tools.prepare import (
     run_monitor,
 )
 
-ROWS = ("gpsguard", "paper", "static-only", "dead-reckoning", "chi2-gate")
+ROWS = ("gpsguard", "gpsguard-epoch", "paper", "static-only", "dead-reckoning", "chi2-gate")
 CLEAN = "clean"
 SCALED_RATIO = 1.41 / 1.79
 """The paper's step-to-threshold ratio, used for small-bias-scaled."""
@@ -84,6 +90,7 @@ class Rows:
         self.dr = DeadReckoningPredictor()
         self.cal_mlp = load_calibration(setup.calibration_path, self.mlp)
         self.cal_dr = load_calibration(setup.calibration_path, self.dr)
+        self.consistency_mlp = load_consistency(setup.calibration_path, self.mlp)
         # the method as published has no standstill check
         self.cal_paper = replace(self.cal_mlp, standstill_threshold_m=math.inf)
         self.gps_noise_m = float(load_calibration_document(setup.calibration_path)
@@ -105,13 +112,16 @@ class Rows:
         from gpsguard_tools.baselines import chi2_gate_monitor
 
         return {
-            "gpsguard": ("mlp", lambda: Monitor(Detector(self.cal_mlp), config=GPSGUARD)),
+            "gpsguard": ("mlp", lambda: Monitor(Detector(self.cal_mlp), config=GPSGUARD_LATCHED,
+                                                consistency=self.consistency_mlp)),
+            "gpsguard-epoch": ("mlp", lambda: Monitor(Detector(self.cal_mlp),
+                                                      config=GPSGUARD_EPOCH)),
             "paper": ("mlp", lambda: Monitor(Detector(self.cal_paper, paper_types=True),
                                              config=PAPER)),
             "static-only": ("mlp", lambda: Monitor(Detector(self.cal_mlp, adaptive=False),
-                                                   config=GPSGUARD)),
+                                                   config=GPSGUARD_EPOCH)),
             "dead-reckoning": ("dead-reckoning", lambda: Monitor(Detector(self.cal_dr),
-                                                                 config=GPSGUARD)),
+                                                                 config=GPSGUARD_EPOCH)),
             "chi2-gate": ("dead-reckoning", lambda: chi2_gate_monitor(self.gps_noise_m)),
         }
 

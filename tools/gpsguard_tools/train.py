@@ -22,8 +22,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from gpsguard.core.consistency import ConsistencyCalibration, ConsistencyConfig
 from gpsguard.core.detector import Calibration, Detector
-from gpsguard.core.monitor import Monitor
+from gpsguard.core.monitor import Monitor, MonitorConfig
 from gpsguard.core.predictor import LAYER_SIZES, DeadReckoningPredictor, MlpPredictor
 from gpsguard_tools.prepare import PreparedDrive, epoch_fixes, predict_bodies
 
@@ -52,10 +53,13 @@ class TrainingResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def observing_monitor() -> Monitor:
-    """A monitor that never flags (so it learns its reference from every epoch)."""
+def observing_monitor(consistency: ConsistencyCalibration | None = None) -> Monitor:
+    """A monitor that never flags (so it learns its reference from every epoch); with
+    ``consistency`` (thresholds at infinity) it also measures the consistency residuals."""
     inf = math.inf
-    return Monitor(Detector(Calibration(inf, inf, 0.0, 1.0, 2), adaptive=False))
+    config = MonitorConfig(consistency=ConsistencyConfig()) if consistency else None
+    return Monitor(Detector(Calibration(inf, inf, 0.0, 1.0, 2), adaptive=False), config=config,
+                   consistency=consistency)
 
 
 def collect_windows(drives: Sequence[PreparedDrive], limit: int = DEFAULT_SAMPLES) -> TrainingSet:

@@ -7,16 +7,29 @@ GPS fix for the epoch's end time if there is one. Between fixes (a 1 Hz receiver
 dropped sentence) the predicted displacement is the sum over the consecutive windows
 since the last fix. After a gap longer than ``max_gap_s`` there is nothing to compare
 with: the next fix only re-anchors, and on the move the heading is learnt anew.
+
+With ``MonitorConfig.consistency`` set (gpsguard's default) the monitor also runs the
+multi-horizon consistency check (``core.consistency``) and *latches* the alarm: once the
+per-epoch checks or the consistency check fire, the alarm stays until the GPS agrees with
+the track dead-reckoned from the last trusted fix for ``agree_s`` seconds. The Verdict
+keeps the per-epoch judgement (``attack``, the paper's sense) apart from the alarm
+(``alarm``: per-epoch or latched), and says why a latch cleared.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
+from gpsguard.core.consistency import (
+    ConsistencyCalibration,
+    ConsistencyCheck,
+    ConsistencyConfig,
+    ConsistencyResult,
+)
 from gpsguard.core.detector import AttackType, Decision, Detector, Errors
 from gpsguard.core.motion import EpochMotion
 from gpsguard.core.reference import OdometryReference
@@ -51,6 +64,16 @@ class Verdict:
     predicted_en: tuple[float, float]
     heading_known: bool
     standstill_offset_m: float = 0.0
+    latched: AttackType = AttackType.NONE
+    """The latched alarm's type (NONE when no alarm is latched, or latching is off)."""
+    consistency_score: float = 0.0
+    """Multi-horizon score: above 1 the GPS left the dead-reckoned track (0 when off)."""
+    consistency_residual_m: float = 0.0
+    """Largest GPS − dead-reckoning distance over the horizons judged."""
+    consistency_horizon_s: float = 0.0
+    """The horizon that gave ``consistency_score``."""
+    cleared: str | None = None
+    """Set on the fix that cleared a latched alarm: why it cleared."""
 
     @property
     def anomalous(self) -> bool:
@@ -59,8 +82,13 @@ class Verdict:
 
     @property
     def alarm(self) -> bool:
-        """The alarm the monitor raises for this fix."""
-        return self.anomalous
+        """The alarm the monitor raises for this fix: the per-epoch verdict or a latch."""
+        return self.anomalous or self.latched is not AttackType.NONE
+
+    @property
+    def alarm_attack(self) -> AttackType:
+        """The type to report for the alarm: the latch's (its onset type) or this epoch's."""
+        return self.latched if self.latched is not AttackType.NONE else self.attack
 
 
 @dataclass(frozen=True)
@@ -75,23 +103,41 @@ class MonitorConfig:
     clear_score: float = 0.5
     standstill_settle_epochs: int = 5
     """Fixes averaged into the standstill anchor once the speedometer reads 0."""
+    consistency: ConsistencyConfig | None = None
+    """Multi-horizon consistency and alarm latching; None = off (per-epoch checks only)."""
 
 
 PAPER = MonitorConfig()
 """The method as published: every epoch judged on its own."""
-GPSGUARD = MonitorConfig(hold_clear_epochs=3)
-"""gpsguard's default: the paper's checks plus a 0.3 s alarm hold (no flicker while the
-vehicle slows down under attack, and the GPS must agree again before the alarm clears)."""
+GPSGUARD_EPOCH = MonitorConfig(hold_clear_epochs=3)
+"""The per-epoch checks plus a 0.3 s alarm hold (no flicker while the vehicle slows down
+under attack, and the GPS must agree again before the alarm clears); no consistency."""
+GPSGUARD = GPSGUARD_EPOCH
+"""gpsguard's default."""
+GPSGUARD_LATCHED = MonitorConfig(hold_clear_epochs=3, consistency=ConsistencyConfig())
+"""GPSGUARD_EPOCH plus the multi-horizon consistency check and alarm latching."""
 
 
 class Monitor:
     """Detector + odometry reference, driven epoch by epoch. All state lives here."""
 
     def __init__(self, detector: Detector, reference: OdometryReference | None = None,
-                 config: MonitorConfig | None = None) -> None:
+                 config: MonitorConfig | None = None,
+                 consistency: ConsistencyCalibration | None = None) -> None:
         self.detector = detector
         self.reference = reference or OdometryReference()
         self.config = config or MonitorConfig()
+        self.consistency: ConsistencyCheck | None = None
+        if self.config.consistency is not None:
+            if consistency is None:
+                raise ValueError("this monitor configuration checks consistency: it needs "
+                                 "the calibration's 'consistency' section")
+            self.consistency = ConsistencyCheck(consistency, self.config.consistency)
+        self._alarm = AttackType.NONE
+        self._agree_s = 0.0
+        self._dropped: str | None = None
+        self.last_consistency: ConsistencyResult | None = None
+        """The consistency check's result for the last verdict (per horizon)."""
         self._last_fix: GpsFix | None = None
         self._latched = AttackType.NONE
         self._calm_epochs = 0
@@ -111,6 +157,8 @@ class Monitor:
         self._pending_distance_m += float(np.hypot(body_disp_m[:, 0], body_disp_m[:, 1]).sum())
         self._pending_s += motion.duration_s
         self._pending_speed_sum += motion.speed_mps * motion.duration_s
+        if self.consistency is not None:
+            self._advance_consistency(motion, body_disp_m, pred)
         if not motion.stationary:
             self._still = _Standstill()
         if fix is None:
@@ -131,12 +179,39 @@ class Monitor:
         """Forget the last fix (a new local frame, a receiver restart); keep the heading."""
         self._last_fix = None
         self._reset_pending()
+        self._drop_track("gps restarted: positions in a new frame")
 
     def sensors_lost(self) -> None:
         """The CAN signals went stale: nothing since the last fix can be predicted."""
         self._last_fix = None
         self.reference.forget_heading()
         self._reset_pending()
+        self._drop_track("vehicle sensors lost: nothing to dead-reckon with")
+
+    @property
+    def latched(self) -> AttackType:
+        """The latched alarm's type (NONE when no alarm is latched)."""
+        return self._alarm
+
+    def take_clear_reason(self) -> str | None:
+        """Why the latch was dropped outside a verdict (sensors lost, a new frame); once."""
+        reason, self._dropped = self._dropped, None
+        return reason
+
+    def _drop_track(self, reason: str) -> None:
+        if self.consistency is None:
+            return
+        self.consistency.reset()
+        if self._alarm is not AttackType.NONE:
+            self._alarm = AttackType.NONE
+            self._dropped = reason
+
+    def _advance_consistency(self, motion: EpochMotion, body_disp_m: NDArray[np.float64],
+                             pred: tuple[float, float]) -> None:
+        assert self.consistency is not None
+        self.consistency.advance(self.reference, motion.window_heading_rad, body_disp_m,
+                                 motion.heading_change_rad, motion.duration_s,
+                                 motion.stationary, pred)
 
     def _judge(self, fix: GpsFix, still_offset_m: float) -> Verdict:
         assert self._last_fix is not None
@@ -161,7 +236,41 @@ class Monitor:
         if attack is AttackType.NONE and decision.score < self.config.trust_score:
             self.reference.learn(gps, pred, dt)
         score = decision.score if attack is decision.attack else max(decision.score, 1.0)
-        return _verdict(fix.t_s, attack, score, decision, errors, self.reference.heading_known)
+        verdict = _verdict(fix.t_s, attack, score, decision, errors, self.reference.heading_known)
+        if self.consistency is None:
+            return verdict
+        return self._latch(fix, verdict, decision, dt)
+
+    def _latch(self, fix: GpsFix, verdict: Verdict, decision: Decision, dt: float) -> Verdict:
+        """Judge the fix against the anchors; latch, hold or clear the alarm."""
+        assert self.consistency is not None and self.config.consistency is not None
+        cfg = self.config.consistency
+        result = self.consistency.judge(fix.t_s, fix.east_m, fix.north_m)
+        self.last_consistency = result
+        cleared = None
+        if self._alarm is AttackType.NONE:
+            if verdict.anomalous or result.alarm:
+                self._alarm = verdict.attack if verdict.anomalous else AttackType.SMALL_BIAS
+                self._agree_s = 0.0
+                self.consistency.latch(fix.t_s, None if verdict.anomalous else result)
+        else:
+            agrees, residual, tolerance = self.consistency.track_agrees(fix.east_m, fix.north_m)
+            # both must agree: the track (learning reference: a held offset shows) and the
+            # slow reference, frozen since the last clean fix (a drift that goes on shows)
+            agrees = agrees and result.z_score <= 1.0 and not verdict.anomalous
+            self._agree_s = self._agree_s + dt if agrees else 0.0
+            if self._agree_s >= cfg.agree_s - 1e-9:
+                cleared = (f"gps agrees with the dead-reckoned track for {self._agree_s:.1f} s "
+                           f"(off by {residual:.2f} m, tolerance {tolerance:.2f} m; "
+                           f"consistency z {result.z_score:.2f} of its threshold)")
+                self._alarm = AttackType.NONE
+                self.consistency.reanchor(self.reference)
+        clean = self._alarm is AttackType.NONE and not verdict.anomalous
+        trusted = (clean and decision.score < self.config.trust_score
+                   and result.score < cfg.trust_fraction)
+        self.consistency.on_fix(fix.t_s, fix.east_m, fix.north_m, clean, trusted,
+                                self.config.max_gap_s)
+        return _with_consistency(verdict, self._alarm, result, cleared)
 
     def _hold(self, decision: Decision) -> AttackType:
         """The alarm-hold state machine; returns the attack type to report."""
@@ -213,6 +322,13 @@ class _Standstill:
             self.north_sum += fix.north_m
             return 0.0
         return math.hypot(fix.east_m - self.east_sum / self.n, fix.north_m - self.north_sum / self.n)
+
+
+def _with_consistency(v: Verdict, latched: AttackType, result: ConsistencyResult,
+                      cleared: str | None) -> Verdict:
+    return replace(v, latched=latched, consistency_score=result.score,
+                   consistency_residual_m=result.residual_m,
+                   consistency_horizon_s=result.horizon_s, cleared=cleared)
 
 
 def _verdict(t_s: float, attack: AttackType, score: float, d: Decision, e: Errors,

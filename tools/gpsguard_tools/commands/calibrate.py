@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from gpsguard.artifacts import bundled_path, load_model, save_calibration
 from gpsguard.core.predictor import DeadReckoningPredictor, Predictor
-from gpsguard_tools.calibrate import calibrate, clean_errors, gps_noise_m
+from gpsguard_tools.calibrate import calibrate, clean_errors, consistency, gps_noise_m
 from gpsguard_tools.progress import bar
 from gpsguard_tools.sessions import load_prepared
 
@@ -34,10 +35,13 @@ def run(args: argparse.Namespace) -> int:
                 progress.update(1)
             errors_by_name[predictor.name] = errors
             sections[predictor.name] = calibrate(errors, predictor)
+    noise = gps_noise_m(errors_by_name["dead-reckoning"])
+    for name, errors in errors_by_name.items():
+        sections[name]["consistency"] = consistency(errors, noise)
     document = {
         "sessions": [d.name for d in drives],
         "model": str(model_path.name),
-        "gps_noise_m": gps_noise_m(errors_by_name["dead-reckoning"]),
+        "gps_noise_m": noise,
         "predictors": sections,
     }
     save_calibration(document, args.out)
@@ -48,5 +52,11 @@ def run(args: argparse.Namespace) -> int:
               f"{section['margin_displacement']:.2f}), speed threshold "
               f"{section['speed_threshold_mps']:.2f} m/s; mu0 {section['mu0_m']:.4f} m, "
               f"sigma0 {section['sigma0_m']:.4f} m, n0 {section['n0']}")
+        c = section["consistency"]
+        print(f"  consistency: gps noise {c['gps_noise_m']:.3f} m, {100 * c['distance_sigma']:.2f}"
+              f" % of distance, residual yaw bias {math.degrees(c['bias_sigma_rps']):.4f} deg/s, "
+              f"latched track {100 * c['track_distance_sigma']:.2f} % of distance; "
+              + ", ".join(f"{h['horizon_s']:g} s: z > {h['z_threshold']:.2f} or CUSUM > "
+                          f"{h['cusum_threshold']:.1f}" for h in c["horizons"]))
     print(f"wrote {args.out}")
     return 0

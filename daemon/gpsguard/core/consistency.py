@@ -1,0 +1,333 @@
+"""Multi-horizon consistency: is the GPS still where the car's own sensors put it?
+
+The per-epoch checks compare one displacement at a time, so a spoofer who moves the
+position by less than ε per epoch (a slow drift), or who simply keeps an offset once it is
+in place, is never seen. Worse, the odometry reference learns heading and scale from
+clean-looking epochs, so a slow drift drags the prediction along with it.
+
+Here the car is dead-reckoned with the check's own, several times slower copy of the
+odometry reference (it pulls its heading toward the GPS by at most 0.3 deg/s, against the
+monitor's 1 deg/s, and learns only from fixes the check trusts), and every fix that raises
+no alarm is remembered. At each fix, for each horizon (1 s, 10 s, 60 s by default), the
+GPS displacement since the newest remembered fix at least one horizon old is compared
+with the dead-reckoned one. A drift is seen before the slow reference can absorb it;
+during an alarm no fix is remembered, so the comparison reaches back to the last clean
+fix. The expected error of the comparison grows, per axis, as
+
+    σ² = 2·σ_gps² + (σ_d · d)² + (σ_b · L)²
+
+with d the distance driven since the trusted fix (odometer scale and heading errors grow
+with it), L = ∫ v·(t − t_fix) dt the lever of a residual gyro bias σ_b (rad/s; a bias
+turns the track, the lateral error grows with distance × time), and σ_gps the fix noise; all
+three are calibrated on clean drives (``gpsguard calibrate``). A fix is judged by the
+normalised residual z = |r| / σ of each horizon against a calibrated threshold, plus a
+CUSUM S ← max(0, S + z − k) per horizon, so a small but persistent excess accumulates.
+
+A fix is remembered when it raises no alarm (none latched, the per-epoch checks clean,
+every horizon's score at most 1); it teaches the slow reference only when every score is
+also below ``trust_fraction`` (see ``Monitor``).
+
+A *track* is also dead-reckoned with the monitor's own predictions from the last clean
+fix. When this check raises the alarm, the track restarts where the slow reference puts
+the car, dead-reckoned from the fix the firing horizon compared with (a drift has already
+moved the last clean fix); while latched, the monitor's reference
+keeps learning from displacements the per-epoch checks find clean (a held offset does not
+disturb them); the alarm clears once the GPS agrees with that track within
+``clear_sigmas`` of its expected error — but at most ``clear_fraction`` of the largest
+disagreement seen while latched, and at least ``clear_sigmas`` × the fix noise (or the
+σ of the track's start) — while
+every horizon's z, still comparing with the fixes from before the alarm, is below its
+threshold (a drift that goes on keeps the slow reference's comparison failing) — for
+``agree_s`` seconds (see ``Monitor``).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gpsguard.core.reference import OdometryReference, ReferenceConfig
+
+
+@dataclass(frozen=True)
+class ErrorModel:
+    """Expected dead-reckoning error growth from an anchor (calibrated on clean drives)."""
+
+    gps_noise_m: float
+    """Per-axis σ of one fix's position noise (m)."""
+    distance_sigma: float
+    """σ of the position error per metre driven (odometer scale and heading errors)."""
+    bias_sigma_rps: float
+    """σ of the residual gyro bias (rad/s), times the lever ∫ v·(t − t0) dt."""
+    track_distance_sigma: float
+    """σ per metre driven of the latched track, dead-reckoned with the learning reference."""
+
+    def sigma_m(self, distance_m: float, lever_m_s: float) -> float:
+        return math.sqrt(2.0 * self.gps_noise_m ** 2 + (self.distance_sigma * distance_m) ** 2
+                         + (self.bias_sigma_rps * lever_m_s) ** 2)
+
+    def track_sigma_m(self, distance_m: float) -> float:
+        return math.sqrt(2.0 * self.gps_noise_m ** 2
+                         + (self.track_distance_sigma * distance_m) ** 2)
+
+
+@dataclass(frozen=True)
+class HorizonLimits:
+    """Thresholds of one horizon: on z, and the CUSUM's slack k and decision level h."""
+
+    horizon_s: float
+    z_threshold: float
+    cusum_slack: float
+    cusum_threshold: float
+
+
+@dataclass(frozen=True)
+class ConsistencyCalibration:
+    """The error model and every horizon's limits, as stored in the calibration file."""
+
+    model: ErrorModel
+    horizons: tuple[HorizonLimits, ...]
+
+
+@dataclass(frozen=True)
+class ConsistencyConfig:
+    trust_fraction: float = 1.0
+    """A clean fix teaches the slow reference only while every horizon's score is below this."""
+    agree_s: float = 3.0
+    """A latched alarm clears after the GPS agrees with the track for this long."""
+    clear_sigmas: float = 3.0
+    """Agreement: the GPS within this many σ of the latched track's expected error."""
+    clear_fraction: float = 0.5
+    """…but never more than this fraction of the largest disagreement seen while latched
+    (nor less than ``clear_sigmas`` × the fix noise): the track's expected error grows
+    with distance, and a held offset must not end up inside it — the GPS has to come back."""
+
+
+@dataclass(frozen=True)
+class HorizonResult:
+    horizon_s: float
+    age_s: float
+    residual_m: float
+    sigma_m: float
+    distance_m: float
+    lever_m_s: float
+    z: float
+    cusum: float
+    z_threshold: float
+
+
+@dataclass(frozen=True)
+class ConsistencyResult:
+    """One fix judged over every horizon that has an anchor old enough."""
+
+    horizons: tuple[HorizonResult, ...]
+    score: float
+    """max over horizons of z / z_threshold and S / h; above 1 is an alarm."""
+    horizon_s: float
+    """The horizon that gave the score (0 when none could be judged)."""
+
+    @property
+    def alarm(self) -> bool:
+        return self.score > 1.0
+
+    @property
+    def z(self) -> float:
+        return max((h.z for h in self.horizons), default=0.0)
+
+    @property
+    def z_score(self) -> float:
+        """max over horizons of z / z_threshold: the score without the CUSUMs' memory."""
+        return max((h.z / h.z_threshold for h in self.horizons), default=0.0)
+
+    @property
+    def residual_m(self) -> float:
+        return max((h.residual_m for h in self.horizons), default=0.0)
+
+
+SLOW_REFERENCE = ReferenceConfig(heading_gain=0.01, max_heading_rate_dps=0.3, bias_gain=0.0005,
+                                 scale_gain=0.0005)
+"""The consistency check's own reference: several times slower than the monitor's, so a
+drift is mostly seen before it is absorbed (a heading pull of at most 0.3 deg/s)."""
+
+
+@dataclass
+class _Entry:
+    """A trusted fix and the dead-reckoning accumulators at that moment."""
+
+    t_s: float
+    gps_east_m: float
+    gps_north_m: float
+    dr_east_m: float
+    dr_north_m: float
+    distance_m: float
+    distance_time_m_s: float
+    clock_s: float
+
+
+@dataclass
+class _Track:
+    """Dead-reckoning from the last trusted fix with the monitor's own predictions."""
+
+    gps_east_m: float
+    gps_north_m: float
+    east_m: float = 0.0
+    north_m: float = 0.0
+    distance_m: float = 0.0
+    peak_residual_m: float = 0.0
+    base_sigma_m: float = 0.0
+    """σ of where the track started (0 at a fix; the slow reference's, after a drift)."""
+
+
+class ConsistencyCheck:
+    """The slow reference's dead-reckoning, trusted fixes per horizon, z and CUSUM tests."""
+
+    def __init__(self, calibration: ConsistencyCalibration,
+                 config: ConsistencyConfig | None = None,
+                 reference: ReferenceConfig = SLOW_REFERENCE) -> None:
+        self.calibration = calibration
+        self.config = config or ConsistencyConfig()
+        self.reference = OdometryReference(reference)
+        self.track: _Track | None = None
+        self._entries: list[_Entry] = []
+        self._times: list[float] = []
+        self._cusum = [0.0] * len(calibration.horizons)
+        self._longest_s = max((h.horizon_s for h in calibration.horizons), default=0.0)
+        self._dr = [0.0, 0.0]
+        self._distance_m = 0.0
+        self._distance_time = 0.0
+        self._clock_s = 0.0
+        self._pending = [0.0, 0.0]
+        self._pending_s = 0.0
+        self._last_fix: tuple[float, float] | None = None
+
+    def advance(self, main: OdometryReference, window_heading_rad: NDArray[np.float64],
+                body_disp_m: NDArray[np.float64], heading_change_rad: float, duration_s: float,
+                stationary: bool, predicted_en: tuple[float, float]) -> None:
+        """One epoch of motion; ``predicted_en`` is the monitor's own prediction (its
+        reference, ``main``, initialises this one's heading when it knows its own)."""
+        ref = self.reference
+        if not ref.heading_known and main.heading_known:
+            ref.heading_rad, ref.bias_rps, ref.scale = main.heading_rad, main.bias_rps, main.scale
+            ref.heading_known = True
+        if ref.heading_known:
+            de, dn = ref.predict_en(window_heading_rad, body_disp_m)
+            self._dr[0] += de
+            self._dr[1] += dn
+            self._pending[0] += de
+            self._pending[1] += dn
+            d = math.hypot(de, dn)
+            self._distance_m += d
+            self._distance_time += d * (self._clock_s + 0.5 * duration_s)
+        ref.advance(heading_change_rad, duration_s, stationary)
+        self._clock_s += duration_s
+        self._pending_s += duration_s
+        if self.track is not None:
+            t = self.track
+            t.east_m += predicted_en[0]
+            t.north_m += predicted_en[1]
+            t.distance_m += math.hypot(*predicted_en)
+
+    def judge(self, t_s: float, east_m: float, north_m: float) -> ConsistencyResult:
+        """Compare a fix with the trusted fix one horizon back; updates the CUSUMs."""
+        model = self.calibration.model
+        results = []
+        score, worst = 0.0, 0.0
+        for i, lim in enumerate(self.calibration.horizons):
+            k = bisect.bisect_right(self._times, t_s - lim.horizon_s + 1e-6) - 1
+            if k < 0:
+                continue
+            a = self._entries[k]
+            r = math.hypot((east_m - a.gps_east_m) - (self._dr[0] - a.dr_east_m),
+                           (north_m - a.gps_north_m) - (self._dr[1] - a.dr_north_m))
+            d = self._distance_m - a.distance_m
+            lever = (self._distance_time - a.distance_time_m_s) - a.clock_s * d
+            sigma = model.sigma_m(d, lever)
+            z = r / sigma
+            self._cusum[i] = max(0.0, self._cusum[i] + z - lim.cusum_slack)
+            results.append(HorizonResult(lim.horizon_s, t_s - a.t_s, r, sigma, d, lever, z,
+                                         self._cusum[i], lim.z_threshold))
+            s = max(z / lim.z_threshold, self._cusum[i] / lim.cusum_threshold)
+            if s > score:
+                score, worst = s, lim.horizon_s
+        return ConsistencyResult(tuple(results), score, worst)
+
+    def on_fix(self, t_s: float, east_m: float, north_m: float, clean: bool, trusted: bool,
+               max_gap_s: float) -> None:
+        """After a fix was judged. A ``clean`` one (no alarm) is remembered for every
+        horizon and restarts the track; a ``trusted`` one (clean with a low score) also
+        teaches the slow reference."""
+        ref = self.reference
+        if clean and ref.heading_known:
+            if trusted and self._last_fix is not None and 0.0 < self._pending_s <= max_gap_s:
+                gps = (east_m - self._last_fix[0], north_m - self._last_fix[1])
+                ref.learn(gps, (self._pending[0], self._pending[1]), self._pending_s)
+            self._append(_Entry(t_s, east_m, north_m, self._dr[0], self._dr[1],
+                                self._distance_m, self._distance_time, self._clock_s))
+            self.track = _Track(east_m, north_m)
+        self._last_fix = (east_m, north_m)
+        self._pending = [0.0, 0.0]
+        self._pending_s = 0.0
+
+    def _append(self, entry: _Entry) -> None:
+        self._entries.append(entry)
+        self._times.append(entry.t_s)
+        # keep the newest entry at least the longest horizon old, and everything after it
+        k = bisect.bisect_right(self._times, entry.t_s - self._longest_s) - 1
+        if k > 64:
+            del self._entries[:k]
+            del self._times[:k]
+
+    def latch(self, t_s: float, result: ConsistencyResult | None) -> None:
+        """An alarm latched. Raised by the per-epoch checks (``result`` None) the track
+        goes on from the last clean fix. Raised by this check, the track restarts where
+        the slow reference puts the car, dead-reckoned from the fix the firing horizon
+        compared with — a drift has already moved the last clean fix — and that
+        comparison's own σ joins the tolerance."""
+        if result is None or not result.alarm:
+            return
+        fired = next(h for h in result.horizons if h.horizon_s == result.horizon_s)
+        k = bisect.bisect_right(self._times, t_s - fired.age_s + 1e-6) - 1
+        a = self._entries[max(k, 0)]
+        self.track = _Track(a.gps_east_m + self._dr[0] - a.dr_east_m,
+                            a.gps_north_m + self._dr[1] - a.dr_north_m,
+                            base_sigma_m=fired.sigma_m)
+
+    def track_agrees(self, east_m: float, north_m: float) -> tuple[bool, float, float]:
+        """(agrees, residual m, tolerance m) of a fix against the latched track."""
+        if self.track is None:
+            return False, math.nan, math.nan
+        t = self.track
+        cfg = self.config
+        r = math.hypot(east_m - t.gps_east_m - t.east_m, north_m - t.gps_north_m - t.north_m)
+        t.peak_residual_m = max(t.peak_residual_m, r)
+        model = self.calibration.model
+        expected = cfg.clear_sigmas * model.track_sigma_m(t.distance_m)
+        floor = cfg.clear_sigmas * max(model.track_sigma_m(0.0), t.base_sigma_m)
+        tol = max(floor, min(expected, cfg.clear_fraction * t.peak_residual_m))
+        return r <= tol, r, tol
+
+    def reanchor(self, main: OdometryReference) -> None:
+        """The latch cleared: the remembered fixes span the attack; start afresh from the
+        next, with the monitor's reference (it kept learning from clean displacements
+        while this one, suspicious, did not)."""
+        self._entries.clear()
+        self._times.clear()
+        self._cusum = [0.0] * len(self._cusum)
+        ref = self.reference
+        ref.heading_known = main.heading_known
+        ref.heading_rad, ref.bias_rps, ref.scale = main.heading_rad, main.bias_rps, main.scale
+
+    def reset(self) -> None:
+        """Nothing since the last fix can be dead-reckoned (the CAN signals went stale)."""
+        self._entries.clear()
+        self._times.clear()
+        self._cusum = [0.0] * len(self._cusum)
+        self.track = None
+        self.reference.forget_heading()
+        self._last_fix = None
+        self._pending = [0.0, 0.0]
+        self._pending_s = 0.0

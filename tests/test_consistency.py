@@ -1,0 +1,192 @@
+"""Multi-horizon consistency and alarm latching: drifts the per-epoch checks cannot see."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gpsguard.artifacts import (
+    CalibrationFileError,
+    bundled_path,
+    consistency_from_dict,
+    load_calibration,
+    load_consistency,
+    load_model,
+)
+from gpsguard.core.consistency import (
+    ConsistencyCalibration,
+    ConsistencyCheck,
+    ErrorModel,
+    HorizonLimits,
+)
+from gpsguard.core.detector import AttackType, Calibration, Detector
+from gpsguard.core.monitor import GPSGUARD_EPOCH, GPSGUARD_LATCHED, GpsFix, Monitor, Verdict
+from gpsguard.core.motion import MotionFrontEnd
+from gpsguard.core.predictor import DeadReckoningPredictor
+from gpsguard_tools import attacks
+from gpsguard_tools.evaluate import attack_track
+from gpsguard_tools.prepare import PreparedDrive, epoch_fixes, monitor_verdicts, predict_bodies, prepare_drive
+from gpsguard_tools.synth import synthesize_drive
+
+SPEED_MPS = 10.0
+LIMITS = ConsistencyCalibration(
+    ErrorModel(gps_noise_m=0.05, distance_sigma=0.002, bias_sigma_rps=1e-4,
+               track_distance_sigma=0.002),
+    (HorizonLimits(1.0, 4.0, 1.0, 20.0), HorizonLimits(10.0, 4.0, 1.0, 20.0),
+     HorizonLimits(60.0, 4.0, 1.0, 20.0)))
+WIDE = Calibration(displacement_threshold_m=5.0, speed_threshold_mps=5.0, mu0_m=0.0,
+                   sigma0_m=1.0, n0=1000)
+"""Per-epoch thresholds no 0.1 s drift step reaches: only the consistency check can fire."""
+
+
+def straight_drive(monitor: Monitor, seconds: float,
+                   offset: Callable[[float], tuple[float, float]]) -> list[Verdict]:
+    """East at 10 m/s on a perfect GPS plus ``offset(t)``; one verdict per 0.1 s epoch."""
+    fe, dr = MotionFrontEnd(), DeadReckoningPredictor()
+    speed = np.full(10, SPEED_MPS)
+    yaw = np.zeros(10)
+    verdicts = []
+    for k in range(1, int(seconds * 10) + 1):
+        t = 0.1 * k
+        motion = fe.process(speed, yaw)
+        oe, on = offset(t)
+        v = monitor.update(motion, dr.predict_body(motion.features),
+                           GpsFix(t, SPEED_MPS * t + oe, on))
+        if v is not None:
+            verdicts.append(v)
+    return verdicts
+
+
+def latched_monitor() -> Monitor:
+    return Monitor(Detector(WIDE), config=GPSGUARD_LATCHED, consistency=LIMITS)
+
+
+def test_a_clean_drive_stays_quiet_and_the_check_needs_its_calibration() -> None:
+    verdicts = straight_drive(latched_monitor(), 120.0, lambda t: (0.0, 0.0))
+    assert not any(v.alarm for v in verdicts)
+    assert max(v.consistency_score for v in verdicts) < 0.1
+    with pytest.raises(ValueError, match="consistency"):
+        Monitor(Detector(WIDE), config=GPSGUARD_LATCHED)
+
+
+def test_a_slow_sideways_drift_is_caught_and_stays_latched() -> None:
+    onset = 90.0
+    drift = lambda t: (0.0, 0.3 * max(0.0, t - onset))  # noqa: E731  0.3 m/s north
+    monitor = latched_monitor()
+    verdicts = straight_drive(monitor, 200.0, drift)
+    first = next(v for v in verdicts if v.alarm)
+    assert onset < first.t_s < onset + 15.0
+    assert not any(v.anomalous for v in verdicts)  # no single epoch disagrees
+    # latched for a minute at least: then the frozen slow reference's expected error
+    # (σ_b · L grows with time squared) catches up with a drift this slow
+    minute = [v for v in verdicts if first.t_s <= v.t_s <= first.t_s + 60.0]
+    assert all(v.latched is AttackType.SMALL_BIAS for v in minute)
+    # the slow reference had not turned to follow the drift (atan(0.3 / 10) = 1.7 degrees)
+    until_alarm = latched_monitor()
+    straight_drive(until_alarm, first.t_s, drift)
+    assert until_alarm.consistency is not None
+    assert abs(math.degrees(until_alarm.consistency.reference.heading_rad)) < 0.5
+    # the per-epoch monitor never sees it
+    epoch_only = Monitor(Detector(WIDE), config=GPSGUARD_EPOCH)
+    assert not any(v.alarm for v in straight_drive(epoch_only, 200.0, drift))
+
+
+def test_the_latch_clears_when_the_gps_comes_back_and_says_why() -> None:
+    def spoof(t: float) -> tuple[float, float]:
+        # 20 m north from t = 60 to 80 s, in 1 s: the receiver then re-locks
+        return (0.0, 20.0 * min(1.0, t - 60.0)) if 60.0 < t <= 80.0 else (0.0, 0.0)
+
+    monitor = Monitor(Detector(WIDE), config=GPSGUARD_LATCHED, consistency=LIMITS)
+    verdicts = straight_drive(monitor, 120.0, spoof)
+    alarmed = [v for v in verdicts if v.alarm]
+    assert alarmed and 60.0 < alarmed[0].t_s < 62.0
+    # held through the attack, cleared agree_s (3 s) after the GPS came back
+    assert all(v.alarm for v in verdicts if alarmed[0].t_s <= v.t_s <= 80.0)
+    (cleared,) = [v for v in verdicts if v.cleared]
+    assert 82.9 <= cleared.t_s <= 84.0
+    assert cleared.cleared is not None and "agrees with the dead-reckoned track" in cleared.cleared
+    assert not any(v.alarm for v in verdicts if v.t_s >= cleared.t_s)
+
+
+def test_lost_sensors_drop_the_latch_with_a_reason() -> None:
+    monitor = latched_monitor()
+    straight_drive(monitor, 100.0, lambda t: (0.0, 0.5 * max(0.0, t - 70.0)))
+    assert monitor.latched is not AttackType.NONE
+    monitor.sensors_lost()
+    assert monitor.latched is AttackType.NONE
+    assert "sensors lost" in (monitor.take_clear_reason() or "")
+    assert monitor.take_clear_reason() is None
+
+
+def test_the_check_compares_with_the_fix_one_horizon_back() -> None:
+    check = ConsistencyCheck(LIMITS)
+    check.reference.heading_known = True  # at rest, heading east
+    assert check.judge(0.0, 0.0, 0.0).horizons == ()
+    check.on_fix(0.0, 0.0, 0.0, clean=True, trusted=True, max_gap_s=2.0)
+    result = check.judge(0.5, 3.0, 4.0)
+    assert result.horizons == ()  # nothing a full second old yet
+    result = check.judge(1.0, 3.0, 4.0)  # no motion was dead-reckoned
+    (one,) = result.horizons
+    assert one.horizon_s == 1.0 and one.residual_m == pytest.approx(5.0)
+    assert one.z == pytest.approx(5.0 / math.sqrt(2 * 0.05 ** 2))
+    assert result.alarm and result.horizon_s == 1.0
+
+
+@pytest.fixture(scope="module")
+def drive() -> PreparedDrive:
+    return prepare_drive(synthesize_drive(11, 8.0))
+
+
+def bundled_monitor() -> Monitor:
+    path = bundled_path("calibration.json")
+    model = load_model(bundled_path("model.npz"))
+    return Monitor(Detector(load_calibration(path, model)), config=GPSGUARD_LATCHED,
+                   consistency=load_consistency(path, model))
+
+
+def run(drive: PreparedDrive, spec: attacks.AttackSpec | None) -> list[Verdict]:
+    oe = on = np.zeros(drive.gps_t_s.size)
+    if spec is not None:
+        oe, on = attacks.offsets(spec, drive.gps_t_s, drive.gps_east_m, drive.gps_north_m)
+    fixes = epoch_fixes(drive, drive.gps_east_m + oe, drive.gps_north_m + on)
+    bodies = predict_bodies(drive, load_model(bundled_path("model.npz")))
+    return [v for _, _, v in monitor_verdicts(bundled_monitor(), drive, bodies, fixes)]
+
+
+def test_bundled_calibration_on_a_synthetic_drive(drive: PreparedDrive) -> None:
+    assert not any(v.alarm for v in run(drive, None))
+    track = attack_track(drive)
+    spec = attacks.draw_attack("slow-drift", track, np.random.default_rng(2), drift_mps=0.5)
+    assert spec is not None
+    verdicts = run(drive, spec)
+    first = next(v for v in verdicts if v.alarm and v.t_s > spec.onset_s)
+    assert first.t_s - spec.onset_s <= 30.0
+    held = attacks.draw_attack("small-bias", track, np.random.default_rng(3))
+    assert held is not None
+    after = [v for v in run(drive, held) if v.t_s > held.end_s]
+    assert after and sum(v.alarm for v in after) >= 0.95 * len(after)
+
+
+def test_a_bad_consistency_section_is_a_clear_error(tmp_path: Path) -> None:
+    document = json.loads(bundled_path("calibration.json").read_text())
+    good = document["predictors"]["mlp"]["consistency"]
+    assert consistency_from_dict(good, "x").horizons[0].horizon_s == 1.0
+    for key, value, message in (("gps_noise_m", 0.0, "gps_noise_m: must be positive"),
+                                ("distance_sigma", -1.0, "distance_sigma: must be at least 0"),
+                                ("bias_sigma_rps", "a", "bias_sigma_rps: must be a finite"),
+                                ("horizons", [], "horizons: must be a non-empty list")):
+        with pytest.raises(CalibrationFileError, match=message):
+            consistency_from_dict({**good, key: value}, "x")
+    backwards = {**good, "horizons": list(reversed(good["horizons"]))}
+    with pytest.raises(CalibrationFileError, match="horizon_s must increase"):
+        consistency_from_dict(backwards, "x")
+    del document["predictors"]["dead-reckoning"]["consistency"]
+    path = tmp_path / "calibration.json"
+    path.write_text(json.dumps(document))
+    with pytest.raises(CalibrationFileError, match="consistency: missing"):
+        load_consistency(path, DeadReckoningPredictor())

@@ -1,0 +1,168 @@
+"""Calibration of the multi-horizon consistency check from clean drives.
+
+An observing monitor (it never flags, so it trusts every fix) runs the consistency check
+with a unit error model and no thresholds, and keeps for every horizon and fix the residual
+r between GPS and dead-reckoning, the distance d and the bias lever L since the anchor.
+
+- The error model σ² = 2·σ_gps² + (σ_d·d)² + (σ_b·L)² is a non-negative least-squares fit
+  of r² on (1, d², L²) over all horizons (σ_gps from the standstill noise when the fit
+  leaves it below that), then scaled so that the 95th percentile of r/σ is 1.
+- Per horizon: z_threshold = margin × the largest clean z, with the leave-one-session-out
+  margin of the static thresholds (``loso_margin``); the CUSUM's slack k is the largest
+  clean z (a lower slack integrates the slow reference's sustained lag in long curves and
+  at highway speed into false alarms), its decision level h = ``CUSUM_MARGIN`` (3) × the largest clean CUSUM,
+  and at least ``MIN_CUSUM_LEVEL`` (30: three seconds of z one unit above the slack). A
+  fixed margin, not the leave-one-out one: the CUSUM maxima of clean sessions scatter far
+  more than their z maxima.
+- The latched track (dead-reckoning with the learning reference) error per metre, from
+  windows of ``TRACK_WINDOWS_S`` over the clean drives: the 95th percentile of r/d.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gpsguard.core.consistency import ConsistencyCalibration, ErrorModel, HorizonLimits
+
+HORIZONS_S = (1.0, 10.0, 60.0)
+TRACK_WINDOWS_S = (60.0, 300.0, 600.0)
+MIN_TRACK_DISTANCE_M = 100.0
+MIN_CUSUM_LEVEL = 30.0
+CUSUM_MARGIN = 3.0
+UNIT_MODEL = ErrorModel(1.0, 0.0, 0.0, 0.0)
+
+
+def observing_calibration() -> ConsistencyCalibration:
+    """Unit σ and no thresholds: the check only measures."""
+    inf = math.inf
+    return ConsistencyCalibration(UNIT_MODEL, tuple(HorizonLimits(h, inf, inf, inf)
+                                                    for h in HORIZONS_S))
+
+
+@dataclass
+class ConsistencySamples:
+    """One clean drive's residuals per horizon, and its track displacements."""
+
+    session: str
+    horizon_s: NDArray[np.float64]
+    residual_m: NDArray[np.float64]
+    distance_m: NDArray[np.float64]
+    lever_m_s: NDArray[np.float64]
+    t_s: NDArray[np.float64]
+    gps_en: NDArray[np.float64]
+    """(n, 2) GPS displacement per judged fix."""
+    pred_en: NDArray[np.float64]
+    """(n, 2) the reference's predicted displacement per judged fix."""
+
+
+def _nonnegative_fit(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """min |a x − b| with x ≥ 0, by trying every subset of columns (a has three)."""
+    best, best_cost = np.zeros(a.shape[1]), float(np.sum(b * b))
+    for k in range(1, a.shape[1] + 1):
+        for cols in itertools.combinations(range(a.shape[1]), k):
+            x, *_ = np.linalg.lstsq(a[:, cols], b, rcond=None)
+            if (x < 0).any():
+                continue
+            full = np.zeros(a.shape[1])
+            full[list(cols)] = x
+            cost = float(np.sum((a @ full - b) ** 2))
+            if cost < best_cost:
+                best, best_cost = full, cost
+    return best
+
+
+def fit_error_model(samples: Sequence[ConsistencySamples], gps_noise_m: float) -> ErrorModel:
+    r = np.concatenate([s.residual_m for s in samples])
+    d = np.concatenate([s.distance_m for s in samples])
+    lever = np.concatenate([s.lever_m_s for s in samples])
+    if r.size < 10:
+        raise ValueError("consistency calibration needs more clean driving (no horizon judged)")
+    # each horizon weighs the same: scale rows by the inverse of their typical r²
+    hz = np.concatenate([s.horizon_s for s in samples])
+    weight = np.ones(r.size)
+    for h in np.unique(hz):
+        sel = hz == h
+        weight[sel] = 1.0 / max(float(np.mean(r[sel] ** 2)), 1e-12)
+    w = np.sqrt(weight)
+    a = np.stack([np.full(r.size, 2.0), d ** 2, lever ** 2], axis=1) * w[:, None]
+    c = _nonnegative_fit(a, r ** 2 * w)
+    g2 = max(float(c[0]), gps_noise_m ** 2)
+    model = ErrorModel(math.sqrt(g2), math.sqrt(float(c[1])), math.sqrt(float(c[2])), 0.0)
+    z = r / np.array([model.sigma_m(x, y) for x, y in zip(d, lever, strict=True)])
+    k = float(np.percentile(z, 95))
+    return ErrorModel(model.gps_noise_m * k, model.distance_sigma * k, model.bias_sigma_rps * k,
+                      track_distance_sigma(samples))
+
+
+def track_distance_sigma(samples: Sequence[ConsistencySamples]) -> float:
+    """95th percentile of r/d for the learning reference's dead-reckoning over long windows."""
+    ratios = []
+    for s in samples:
+        if s.t_s.size < 2:
+            continue
+        g = np.cumsum(s.gps_en, axis=0)
+        p = np.cumsum(s.pred_en, axis=0)
+        dist = np.cumsum(np.hypot(s.pred_en[:, 0], s.pred_en[:, 1]))
+        for window in TRACK_WINDOWS_S:
+            for start in np.arange(s.t_s[0], s.t_s[-1] - window, window / 4.0):
+                i, j = np.searchsorted(s.t_s, [start, start + window])
+                j = min(j, s.t_s.size - 1)
+                d = dist[j] - dist[i]
+                if d < MIN_TRACK_DISTANCE_M:
+                    continue
+                r = float(np.hypot(*((g[j] - g[i]) - (p[j] - p[i]))))
+                ratios.append(r / d)
+    return float(np.percentile(ratios, 95)) if ratios else 0.01
+
+
+def horizon_limits(samples: Sequence[ConsistencySamples], model: ErrorModel,
+                   margin_of: Any) -> tuple[HorizonLimits, ...]:
+    """Every horizon's z threshold, CUSUM slack and level, from the clean z sequences."""
+    limits = []
+    for h in HORIZONS_S:
+        per_session = []
+        for s in samples:
+            sel = s.horizon_s == h
+            z = s.residual_m[sel] / np.array([
+                model.sigma_m(x, y) for x, y in zip(s.distance_m[sel], s.lever_m_s[sel],
+                                                    strict=True)])
+            per_session.append(z)
+        all_z = np.concatenate(per_session)
+        if all_z.size == 0:
+            raise ValueError(f"consistency calibration: no fix judged over the {h:g} s horizon")
+        z_max = [float(z.max()) for z in per_session if z.size]
+        slack = max(z_max)
+        s_max = [_cusum_max(z, slack) for z in per_session if z.size]
+        level = max(MIN_CUSUM_LEVEL, CUSUM_MARGIN * max(s_max))
+        limits.append(HorizonLimits(h, margin_of(z_max) * max(z_max), slack, level))
+    return tuple(limits)
+
+
+def _cusum_max(z: NDArray[np.float64], slack: float) -> float:
+    s, worst = 0.0, 0.0
+    for x in z:
+        s = max(0.0, s + float(x) - slack)
+        worst = max(worst, s)
+    return worst
+
+
+def consistency_section(cal: ConsistencyCalibration, samples: Sequence[ConsistencySamples]
+                        ) -> dict[str, Any]:
+    m = cal.model
+    return {
+        "gps_noise_m": m.gps_noise_m,
+        "distance_sigma": m.distance_sigma,
+        "bias_sigma_rps": m.bias_sigma_rps,
+        "track_distance_sigma": m.track_distance_sigma,
+        "horizons": [{"horizon_s": h.horizon_s, "z_threshold": h.z_threshold,
+                      "cusum_slack": h.cusum_slack, "cusum_threshold": h.cusum_threshold}
+                     for h in cal.horizons],
+        "fixes_used": int(sum(s.residual_m.size for s in samples)),
+    }
