@@ -82,9 +82,9 @@ def test_a_slow_sideways_drift_is_caught_and_stays_latched() -> None:
     first = next(v for v in verdicts if v.alarm)
     assert onset < first.t_s < onset + 15.0
     assert not any(v.anomalous for v in verdicts)  # no single epoch disagrees
-    # latched for a minute at least: then the frozen slow reference's expected error
+    # latched for 45 s at least: later the frozen slow reference's expected error
     # (σ_b · L grows with time squared) catches up with a drift this slow
-    minute = [v for v in verdicts if first.t_s <= v.t_s <= first.t_s + 60.0]
+    minute = [v for v in verdicts if first.t_s <= v.t_s <= first.t_s + 45.0]
     assert all(v.latched is AttackType.SMALL_BIAS for v in minute)
     # the slow reference had not turned to follow the drift (atan(0.3 / 10) = 1.7 degrees)
     until_alarm = latched_monitor()
@@ -190,3 +190,25 @@ def test_a_bad_consistency_section_is_a_clear_error(tmp_path: Path) -> None:
     path.write_text(json.dumps(document))
     with pytest.raises(CalibrationFileError, match="consistency: missing"):
         load_consistency(path, DeadReckoningPredictor())
+
+
+def test_the_daemon_state_follows_the_latch_and_says_why_it_cleared() -> None:
+    from gpsguard.frames import DaemonState
+    from gpsguard.runtime.events import StateTracker
+
+    def spoof(t: float) -> tuple[float, float]:
+        return (0.0, 20.0 * min(1.0, t - 60.0)) if 60.0 < t <= 80.0 else (0.0, 0.0)
+
+    tracker = StateTracker(gps_stale_s=2.0)
+    transitions: list[tuple[str, float, str | None]] = []
+    for v in straight_drive(latched_monitor(), 100.0, spoof):
+        tracker.on_epoch(v.t_s, True, False)
+        step = tracker.on_verdict(v, f"e{len(transitions)}")
+        if step is not None:
+            transitions.append((step[0], v.t_s, step[1].clear_reason))
+        if 65.0 < v.t_s <= 80.0:  # per-epoch calm, still latched: STATUS says spoofing
+            assert not v.anomalous and tracker.state is DaemonState.SPOOFING
+    (onset, clear) = transitions
+    assert onset[0] == "onset" and 60.0 < onset[1] < 62.0
+    assert clear[0] == "clear" and clear[1] > 80.0
+    assert clear[2] is not None and clear[2].startswith("gps agrees with the dead-reckoned track")

@@ -7,9 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gpsguard.artifacts import bundled_path, load_calibration, load_model
-from gpsguard.core.detector import Detector
-from gpsguard.core.monitor import GPSGUARD, Monitor
+from gpsguard.artifacts import bundled_path, gpsguard_monitor, load_model
 from gpsguard.frames import CounterChecker, DaemonState
 from gpsguard_tools.demo import ScenarioResult, run_demo, run_scenario
 from gpsguard_tools.drive import Drive
@@ -27,7 +25,7 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> ScenarioResult:
 
 
 def offline_onsets(drive: Drive, result: ScenarioResult) -> list[float]:
-    """When the same core, run offline on the same 10 Hz GPS, first flags each attack."""
+    """When the same core, run offline on the same 10 Hz GPS, first raises the alarm."""
     from gpsguard_tools.demo import script_attacks
 
     specs = script_attacks(drive)
@@ -36,13 +34,12 @@ def offline_onsets(drive: Drive, result: ScenarioResult) -> list[float]:
                   drive.yaw_rate_dps_cw, track.t_s, track.lat_deg, track.lon_deg)
     prepared = prepare_drive(gps10)
     model = load_model(bundled_path("model.npz"))
-    monitor = Monitor(Detector(load_calibration(bundled_path("calibration.json"), model)),
-                      config=GPSGUARD)
+    monitor = gpsguard_monitor(bundled_path("calibration.json"), model)
     fixes = epoch_fixes(prepared, prepared.gps_east_m, prepared.gps_north_m)
     run = run_monitor(monitor, prepared, predict_bodies(prepared, model), fixes)
     onsets = []
     for spec in specs:
-        hits = np.flatnonzero(run.flagged & (prepared.epoch_t_s > spec.onset_s))
+        hits = np.flatnonzero(run.alarmed & (prepared.epoch_t_s > spec.onset_s))
         onsets.append(float(prepared.epoch_t_s[hits[0]] - result.start_s))
     return onsets
 

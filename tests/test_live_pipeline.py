@@ -7,18 +7,16 @@ from datetime import UTC, datetime
 import numpy as np
 import pytest
 
-from gpsguard.artifacts import bundled_path, load_calibration, load_model
-from gpsguard.core.detector import Detector
+from gpsguard.artifacts import bundled_path, gpsguard_monitor, load_model
 from gpsguard.core.geo import LocalFrame
-from gpsguard.core.monitor import GPSGUARD, Monitor
 from gpsguard.nmea import GpsEpoch
 from gpsguard.runtime.pipeline import LivePipeline
 
 
 def pipeline() -> LivePipeline:
     model = load_model(bundled_path("model.npz"))
-    cal = load_calibration(bundled_path("calibration.json"), model)
-    return LivePipeline(Monitor(Detector(cal), config=GPSGUARD), model, 0.25, 0.25)
+    return LivePipeline(gpsguard_monitor(bundled_path("calibration.json"), model), model,
+                        0.25, 0.25)
 
 
 def epoch(utc_s: float, lat: float, lon: float, receive_s: float) -> GpsEpoch:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gpsguard.artifacts import bundled_path, load_calibration, load_model
+from gpsguard.artifacts import bundled_path, load_calibration, load_consistency, load_model
 from gpsguard.cli import main
 from gpsguard.core.detector import Detector
 from gpsguard.core.monitor import GPSGUARD, Monitor
@@ -35,10 +35,11 @@ def flagged_epochs(drive: Drive, front_end: FrontEndConfig | None = None,
     model = load_model(bundled_path("model.npz"))
     calibration = load_calibration(bundled_path("calibration.json"), model)
     prepared = prepare_drive(drive, front_end)
-    monitor = Monitor(Detector(calibration), OdometryReference(reference), GPSGUARD)
+    monitor = Monitor(Detector(calibration), OdometryReference(reference), GPSGUARD,
+                      load_consistency(bundled_path("calibration.json"), model))
     fixes = epoch_fixes(prepared, prepared.gps_east_m, prepared.gps_north_m)
     run = run_monitor(monitor, prepared, predict_bodies(prepared, model), fixes)
-    return int(run.flagged.sum())
+    return int(run.alarmed.sum())
 
 
 @pytest.fixture(scope="module")

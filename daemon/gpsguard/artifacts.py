@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from gpsguard.core.consistency import ConsistencyCalibration, ErrorModel, HorizonLimits
-from gpsguard.core.detector import Calibration
+from gpsguard.core.detector import Calibration, Detector
+from gpsguard.core.monitor import GPSGUARD, Monitor, MonitorConfig
 from gpsguard.core.predictor import DeadReckoningPredictor, MlpPredictor, ModelFileError, Predictor
 
 CALIBRATION_FORMAT = "gpsguard-calibration-1"
@@ -165,3 +166,12 @@ def _number(section: dict[str, Any], key: str, where: str, positive: bool = Fals
         raise CalibrationFileError(f"{where}.{key}: must be {'positive' if positive else 'at least 0'}"
                                    f", got {value!r}")
     return float(value)
+
+
+def gpsguard_monitor(path: str | Path, predictor: Predictor,
+                     config: MonitorConfig = GPSGUARD) -> Monitor:
+    """A gpsguard monitor (default ``GPSGUARD``) for ``predictor`` from a calibration file:
+    the detector's section and, when ``config`` checks consistency, its consistency section."""
+    consistency = load_consistency(path, predictor) if config.consistency is not None else None
+    return Monitor(Detector(load_calibration(path, predictor)), config=config,
+                   consistency=consistency)

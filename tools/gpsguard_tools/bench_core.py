@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gpsguard.artifacts import bundled_path, load_calibration, load_model
+from gpsguard.artifacts import bundled_path, load_calibration, load_consistency, load_model
 from gpsguard.core.align import GRID_DT_S, GRID_HZ, WINDOW_SAMPLES, interpolate_on_grid
 from gpsguard.core.detector import Calibration, Detector
 from gpsguard.core.monitor import GPSGUARD, GpsFix, Monitor
@@ -69,10 +69,20 @@ def stream_inputs(drive: Drive) -> StreamInputs:
                         fixes)
 
 
+def _monitor(calibration: Calibration) -> Monitor:
+    """The daemon's default monitor on ``calibration`` (the bundled MLP section's
+    consistency limits when the default checks consistency)."""
+    consistency = None
+    if GPSGUARD.consistency is not None:
+        path = bundled_path("calibration.json")
+        consistency = load_consistency(path, load_model(bundled_path("model.npz")))
+    return Monitor(Detector(calibration), config=GPSGUARD, consistency=consistency)
+
+
 def stream(inputs: StreamInputs, predict_body: PredictBody, calibration: Calibration) -> int:
     """The daemon's per-epoch loop over ``inputs``; returns the number of flagged epochs."""
     front_end = MotionFrontEnd()
-    monitor = Monitor(Detector(calibration), config=GPSGUARD)
+    monitor = _monitor(calibration)
     flagged = 0
     for k in range(inputs.n_epochs):
         if not inputs.valid[k]:
@@ -160,7 +170,7 @@ def stage_costs(inputs: StreamInputs, mlp: MlpPredictor, torch_mlp: TorchWindowP
     """
     clock = time.perf_counter
     front_end = MotionFrontEnd()
-    monitor = Monitor(Detector(calibration), config=GPSGUARD)
+    monitor = _monitor(calibration)
     totals = np.zeros(4)
     k_valid = np.flatnonzero(inputs.valid)
     for k in k_valid:
@@ -222,7 +232,7 @@ def heap_growth_kib(inputs: StreamInputs, mlp: MlpPredictor, calibration: Calibr
     import tracemalloc
 
     front_end = MotionFrontEnd()
-    monitor = Monitor(Detector(calibration), config=GPSGUARD)
+    monitor = _monitor(calibration)
     tenth = inputs.n_epochs // 10
     tracemalloc.start(1)
     first = tracemalloc.get_traced_memory()[0]

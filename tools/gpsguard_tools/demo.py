@@ -122,13 +122,21 @@ class AlertCapture(can.Listener):
             self.status.append((self.clock.monotonic(), self.codec.decode(msg)))
 
     def onsets(self) -> list[tuple[float, int]]:
-        """(time, attack type) of every rising edge of ACTIVE."""
-        out, active = [], False
+        """(time, attack type) of every rising edge of ACTIVE, with the type the alert
+        settles on within its first ``TYPE_SETTLE_S`` (an alarm the consistency horizons
+        raise is re-typed once the per-epoch checks see the attack's shape)."""
+        out: list[tuple[float, int]] = []
+        active = False
         for t, sig in self.alerts:
             if sig["ACTIVE"] and not active:
                 out.append((t, int(sig["ATTACK_TYPE"])))
+            elif sig["ACTIVE"] and t <= out[-1][0] + TYPE_SETTLE_S:
+                out[-1] = (out[-1][0], int(sig["ATTACK_TYPE"]))
             active = bool(sig["ACTIVE"])
         return out
+
+
+TYPE_SETTLE_S = 1.0
 
 
 def score(specs: list[attacks.AttackSpec], onsets: list[tuple[float, int]],

@@ -20,7 +20,9 @@ with d the distance driven since the trusted fix (odometer scale and heading err
 with it), L = ∫ v·(t − t_fix) dt the lever of a residual gyro bias σ_b (rad/s; a bias
 turns the track, the lateral error grows with distance × time), and σ_gps the fix noise; all
 three are calibrated on clean drives (``gpsguard calibrate``). A fix is judged by the
-normalised residual z = |r| / σ of each horizon against a calibrated threshold, plus a
+normalised residual z = |r| / σ of each horizon against a calibrated threshold (that of
+the longest horizon not older than the fix compared with: after a gap, or during an alarm,
+that fix is older than its horizon), plus a
 CUSUM S ← max(0, S + z − k) per horizon, so a small but persistent excess accumulates.
 
 A fix is remembered when it raises no alarm (none latched, the per-epoch checks clean,
@@ -36,8 +38,9 @@ disturb them); the alarm clears once the GPS agrees with that track within
 ``clear_sigmas`` of its expected error — but at most ``clear_fraction`` of the largest
 disagreement seen while latched, and at least ``clear_sigmas`` × the fix noise (or the
 σ of the track's start) — while
-every horizon's z, still comparing with the fixes from before the alarm, is below its
-threshold (a drift that goes on keeps the slow reference's comparison failing) — for
+every horizon's z, still comparing with the fixes from before the alarm, is below
+``clear_z`` × its threshold (a drift that goes on keeps the slow reference's comparison
+failing) — for
 ``agree_s`` seconds (see ``Monitor``).
 """
 
@@ -101,6 +104,10 @@ class ConsistencyConfig:
     """A latched alarm clears after the GPS agrees with the track for this long."""
     clear_sigmas: float = 3.0
     """Agreement: the GPS within this many σ of the latched track's expected error."""
+    clear_z: float = 1.5
+    """…while every horizon's z is below this many times its threshold: the slow reference,
+    frozen since the alarm, is compared with fixes from before it, and a drift that goes
+    on keeps failing that; a genuine return passes it even after a long alarm."""
     clear_fraction: float = 0.5
     """…but never more than this fraction of the largest disagreement seen while latched
     (nor less than ``clear_sigmas`` × the fix noise): the track's expected error grows
@@ -118,6 +125,11 @@ class HorizonResult:
     z: float
     cusum: float
     z_threshold: float
+    """The threshold z is held to: that of the longest horizon not older than the fix
+    compared with (after a gap or during an alarm that fix is older than the horizon)."""
+    gps_en: tuple[float, float] = (0.0, 0.0)
+    """GPS displacement since the fix compared with (m)."""
+    dead_reckoned_en: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -241,16 +253,21 @@ class ConsistencyCheck:
             if k < 0:
                 continue
             a = self._entries[k]
-            r = math.hypot((east_m - a.gps_east_m) - (self._dr[0] - a.dr_east_m),
-                           (north_m - a.gps_north_m) - (self._dr[1] - a.dr_north_m))
+            gps = (east_m - a.gps_east_m, north_m - a.gps_north_m)
+            dr = (self._dr[0] - a.dr_east_m, self._dr[1] - a.dr_north_m)
+            r = math.hypot(gps[0] - dr[0], gps[1] - dr[1])
+            age = t_s - a.t_s
+            z_threshold = max((h for h in self.calibration.horizons
+                               if h.horizon_s <= age + 1e-6),
+                              key=lambda h: h.horizon_s, default=lim).z_threshold
             d = self._distance_m - a.distance_m
             lever = (self._distance_time - a.distance_time_m_s) - a.clock_s * d
             sigma = model.sigma_m(d, lever)
             z = r / sigma
             self._cusum[i] = max(0.0, self._cusum[i] + z - lim.cusum_slack)
-            results.append(HorizonResult(lim.horizon_s, t_s - a.t_s, r, sigma, d, lever, z,
-                                         self._cusum[i], lim.z_threshold))
-            s = max(z / lim.z_threshold, self._cusum[i] / lim.cusum_threshold)
+            results.append(HorizonResult(lim.horizon_s, age, r, sigma, d, lever, z,
+                                         self._cusum[i], z_threshold, gps, dr))
+            s = max(z / z_threshold, self._cusum[i] / lim.cusum_threshold)
             if s > score:
                 score, worst = s, lim.horizon_s
         return ConsistencyResult(tuple(results), score, worst)

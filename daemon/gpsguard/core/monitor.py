@@ -112,10 +112,12 @@ PAPER = MonitorConfig()
 GPSGUARD_EPOCH = MonitorConfig(hold_clear_epochs=3)
 """The per-epoch checks plus a 0.3 s alarm hold (no flicker while the vehicle slows down
 under attack, and the GPS must agree again before the alarm clears); no consistency."""
-GPSGUARD = GPSGUARD_EPOCH
-"""gpsguard's default."""
+MOVING_MPS = 0.5
+"""Below this a speed shows no motion (as ``Calibration.moving_speed_mps``)."""
 GPSGUARD_LATCHED = MonitorConfig(hold_clear_epochs=3, consistency=ConsistencyConfig())
 """GPSGUARD_EPOCH plus the multi-horizon consistency check and alarm latching."""
+GPSGUARD = GPSGUARD_LATCHED
+"""gpsguard's default (the daemon, the demo, the ``gpsguard`` row of evaluate)."""
 
 
 class Monitor:
@@ -136,6 +138,7 @@ class Monitor:
         self._alarm = AttackType.NONE
         self._agree_s = 0.0
         self._dropped: str | None = None
+        self._by_consistency = False
         self.last_consistency: ConsistencyResult | None = None
         """The consistency check's result for the last verdict (per horizon)."""
         self._last_fix: GpsFix | None = None
@@ -250,14 +253,21 @@ class Monitor:
         cleared = None
         if self._alarm is AttackType.NONE:
             if verdict.anomalous or result.alarm:
-                self._alarm = verdict.attack if verdict.anomalous else AttackType.SMALL_BIAS
+                self._alarm = verdict.attack if verdict.anomalous else _drift_type(verdict,
+                                                                                    result)
+                self._by_consistency = not verdict.anomalous
                 self._agree_s = 0.0
                 self.consistency.latch(fix.t_s, None if verdict.anomalous else result)
         else:
+            if (self._by_consistency and verdict.anomalous
+                    and verdict.attack is not AttackType.SMALL_BIAS):
+                # the per-epoch checks see its shape now: an attack the horizons caught early
+                self._alarm = verdict.attack
+                self._by_consistency = False
             agrees, residual, tolerance = self.consistency.track_agrees(fix.east_m, fix.north_m)
             # both must agree: the track (learning reference: a held offset shows) and the
             # slow reference, frozen since the last clean fix (a drift that goes on shows)
-            agrees = agrees and result.z_score <= 1.0 and not verdict.anomalous
+            agrees = agrees and result.z_score <= cfg.clear_z and not verdict.anomalous
             self._agree_s = self._agree_s + dt if agrees else 0.0
             if self._agree_s >= cfg.agree_s - 1e-9:
                 cleared = (f"gps agrees with the dead-reckoned track for {self._agree_s:.1f} s "
@@ -270,7 +280,7 @@ class Monitor:
                    and result.score < cfg.trust_fraction)
         self.consistency.on_fix(fix.t_s, fix.east_m, fix.north_m, clean, trusted,
                                 self.config.max_gap_s)
-        return _with_consistency(verdict, self._alarm, result, cleared)
+        return _with_consistency(verdict, self._alarm, result, cleared or self.take_clear_reason())
 
     def _hold(self, decision: Decision) -> AttackType:
         """The alarm-hold state machine; returns the attack type to report."""
@@ -322,6 +332,32 @@ class _Standstill:
             self.north_sum += fix.north_m
             return 0.0
         return math.hypot(fix.east_m - self.east_sum / self.n, fix.north_m - self.north_sum / self.n)
+
+
+TURN_MIN_DEG = 5.0
+"""A horizon disagreement this far off in direction, at about the same length, is a turn."""
+
+
+def _drift_type(v: Verdict, result: ConsistencyResult) -> AttackType:
+    """The type of an alarm the horizons raised, from the shape of the firing horizon's
+    disagreement (as the per-epoch ``Detector._classify`` does for one epoch): the fake
+    turn keeps the length and changes the direction, an overshoot falls short, a stop moves
+    a standing car; anything else — a drift — is small-bias."""
+    fired = next(h for h in result.horizons if h.horizon_s == result.horizon_s)
+    gps_len = math.hypot(*fired.gps_en)
+    dr_len = math.hypot(*fired.dead_reckoned_en)
+    if v.sensor_speed_mps < MOVING_MPS <= v.gps_speed_mps:
+        return AttackType.STOP
+    if gps_len > 0 and dr_len > 0:
+        angle = abs(math.remainder(math.atan2(fired.gps_en[1], fired.gps_en[0])
+                                   - math.atan2(fired.dead_reckoned_en[1],
+                                                fired.dead_reckoned_en[0]), math.tau))
+        if abs(gps_len - dr_len) <= 0.25 * fired.residual_m and angle >= math.radians(
+                TURN_MIN_DEG):
+            return AttackType.TURN_BY_TURN
+        if gps_len - dr_len < -0.75 * fired.residual_m:
+            return AttackType.OVERSHOOT
+    return AttackType.SMALL_BIAS
 
 
 def _with_consistency(v: Verdict, latched: AttackType, result: ConsistencyResult,

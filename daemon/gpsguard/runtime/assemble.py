@@ -11,7 +11,8 @@ from pathlib import Path
 
 import can
 
-from gpsguard.config import Config, load_dbc, load_detector
+from gpsguard.artifacts import load_consistency
+from gpsguard.config import Config, ConfigError, load_dbc, load_detector
 from gpsguard.core.detector import Detector
 from gpsguard.core.monitor import GPSGUARD, PAPER, Monitor
 from gpsguard.core.predictor import MlpPredictor
@@ -40,7 +41,13 @@ def detector_parts(config: Config) -> tuple[MlpPredictor, Monitor, Path]:
     if config.detector.mode == "paper":
         monitor = Monitor(Detector(calibration, paper_types=True), config=PAPER)
     else:
-        monitor = Monitor(Detector(calibration), config=GPSGUARD)
+        consistency = None
+        if GPSGUARD.consistency is not None:
+            try:
+                consistency = load_consistency(calibration_path, model)
+            except ValueError as exc:
+                raise ConfigError(config.path, "detector.calibration", str(exc)) from exc
+        monitor = Monitor(Detector(calibration), config=GPSGUARD, consistency=consistency)
     return model, monitor, calibration_path
 
 

@@ -1,4 +1,9 @@
-"""From verdicts to the daemon's outward state: alarm onsets and clears, and the STATUS state."""
+"""From verdicts to the daemon's outward state: alarm onsets and clears, and the STATUS state.
+
+An alarm is the verdict's ``alarm``: the per-epoch judgement, or the monitor's latched
+alarm (``MonitorConfig.consistency``), which stays until the GPS agrees with the
+dead-reckoned track again; the clear carries the monitor's reason.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +12,9 @@ from dataclasses import dataclass
 from gpsguard.core.detector import AttackType
 from gpsguard.core.monitor import Verdict
 from gpsguard.frames import DaemonState
+
+CALM_AGAIN = "the GPS agrees with the vehicle's motion again"
+"""The clear reason of an alarm that was not latched (the per-epoch alarm hold ran out)."""
 
 
 @dataclass
@@ -18,6 +26,8 @@ class Event:
     onset_s: float
     max_score: float
     epochs: int = 1
+    clear_reason: str | None = None
+    """Why the alarm cleared (set on the clear transition)."""
 
 
 class StateTracker:
@@ -40,13 +50,16 @@ class StateTracker:
     def on_verdict(self, verdict: Verdict, new_event_id: str) -> tuple[str, Event] | None:
         """Returns ("onset" | "clear", event) on a transition."""
         transition = None
-        if verdict.anomalous and self.event is None:
-            self.event = Event(new_event_id, verdict.attack, verdict.t_s, verdict.score)
+        if verdict.alarm and self.event is None:
+            self.event = Event(new_event_id, verdict.alarm_attack, verdict.t_s, verdict.score)
             transition = ("onset", self.event)
-        elif verdict.anomalous and self.event is not None:
+        elif verdict.alarm and self.event is not None:
+            # a latched alarm's type can be refined once the per-epoch checks see its shape
+            self.event.attack = verdict.alarm_attack
             self.event.max_score = max(self.event.max_score, verdict.score)
             self.event.epochs += 1
-        elif not verdict.anomalous and self.event is not None:
+        elif not verdict.alarm and self.event is not None:
+            self.event.clear_reason = verdict.cleared or CALM_AGAIN
             transition = ("clear", self.event)
             self.event = None
         self._refresh(verdict.t_s)

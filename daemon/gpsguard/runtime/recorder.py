@@ -11,9 +11,10 @@ from typing import Any
 import can
 
 from gpsguard.config import Config
+from gpsguard.core.detector import AttackType
 from gpsguard.core.monitor import Monitor, Verdict
 from gpsguard.faultlog import FaultLog, FreezeFrame, can_mapping, file_identity, utc_iso
-from gpsguard.runtime.events import Event
+from gpsguard.runtime.events import CALM_AGAIN, Event
 
 SAMPLE_PERIOD_S = 0.1
 
@@ -47,8 +48,7 @@ class FaultRecorder:
         self.log.write({**self._common("clear", event, verdict, context),
                         "duration_s": verdict.t_s - event.onset_s, "epochs": event.epochs,
                         "max_score": event.max_score,
-                        "cleared_because": "GPS agreed with the vehicle's motion again for "
-                                           f"{self.monitor.config.hold_clear_epochs} epochs"})
+                        "cleared_because": event.clear_reason or CALM_AGAIN})
 
     def sample(self, event: Event, verdict: Verdict) -> None:
         if verdict.t_s - self._last_sample_s < SAMPLE_PERIOD_S - 1e-6:
@@ -88,5 +88,9 @@ class FaultRecorder:
             "predicted_displacement_en_m": list(verdict.predicted_en),
             "sensor_speed_mps": verdict.sensor_speed_mps, "gps_speed_mps": verdict.gps_speed_mps,
             "heading_known": verdict.heading_known, "can": self.mapping,
+            "latched": verdict.latched is not AttackType.NONE,
+            "consistency": {"score": verdict.consistency_score,
+                            "residual_m": verdict.consistency_residual_m,
+                            "horizon_s": verdict.consistency_horizon_s},
             **self.identity,
         }
