@@ -1,4 +1,4 @@
-"""gpsguard calibrate: static thresholds and adaptive state (n0, μ0, σ0) from clean sessions."""
+"""gpsguard calibrate: static thresholds, adaptive state and consistency limits from clean drives."""
 
 from __future__ import annotations
 
