@@ -245,7 +245,7 @@ class Monitor:
         return self._latch(fix, verdict, decision, dt)
 
     def _latch(self, fix: GpsFix, verdict: Verdict, decision: Decision, dt: float) -> Verdict:
-        """Judge the fix against the anchors; latch, hold or clear the alarm."""
+        """Judge the fix over the horizons; latch, hold or clear the alarm."""
         assert self.consistency is not None and self.config.consistency is not None
         cfg = self.config.consistency
         result = self.consistency.judge(fix.t_s, fix.east_m, fix.north_m)

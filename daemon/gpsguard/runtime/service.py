@@ -233,14 +233,14 @@ class Daemon:
             return
         kind, event = transition
         if kind == "onset":
-            log.warning("spoofing onset %s: %s, displacement error %.2f m, score %.1f",
-                        event.event_id, verdict.attack.label, verdict.displacement_error_m,
-                        verdict.score)
+            log.warning("spoofing onset %s: %s, displacement error %.2f m, score %.1f, "
+                        "consistency %.1f", event.event_id, event.attack.label,
+                        verdict.displacement_error_m, verdict.score, verdict.consistency_score)
             self._send(self._alert(verdict, active=True))
             self.recorder.onset(event, verdict, context)
         else:
-            log.warning("spoofing cleared %s after %.1f s", event.event_id,
-                        verdict.t_s - event.onset_s)
+            log.warning("spoofing cleared %s after %.1f s: %s", event.event_id,
+                        verdict.t_s - event.onset_s, event.clear_reason)
             self._send(self._alert(verdict, active=False))
             self.recorder.clear(event, verdict, context)
 
