@@ -21,6 +21,7 @@ from gpsguard.artifacts import (
 from gpsguard.core.consistency import (
     ConsistencyCalibration,
     ConsistencyCheck,
+    ConsistencyConfig,
     ErrorModel,
     HorizonLimits,
 )
@@ -82,10 +83,11 @@ def test_a_slow_sideways_drift_is_caught_and_stays_latched() -> None:
     first = next(v for v in verdicts if v.alarm)
     assert onset < first.t_s < onset + 15.0
     assert not any(v.anomalous for v in verdicts)  # no single epoch disagrees
-    # latched for 45 s at least: later the frozen slow reference's expected error
-    # (σ_b · L grows with time squared) catches up with a drift this slow
-    minute = [v for v in verdicts if first.t_s <= v.t_s <= first.t_s + 45.0]
-    assert all(v.latched is AttackType.SMALL_BIAS for v in minute)
+    # latched for 20 s at least: later the frozen slow reference's expected error
+    # (σ_b · L grows with time squared) catches up with a drift this slow; it is caught again
+    held = [v for v in verdicts if first.t_s <= v.t_s <= first.t_s + 20.0]
+    assert all(v.latched is AttackType.SMALL_BIAS for v in held)
+    assert any(v.alarm for v in verdicts if v.t_s > first.t_s + 40.0)
     # the slow reference had not turned to follow the drift (atan(0.3 / 10) = 1.7 degrees)
     until_alarm = latched_monitor()
     straight_drive(until_alarm, first.t_s, drift)
@@ -124,7 +126,7 @@ def test_lost_sensors_drop_the_latch_with_a_reason() -> None:
 
 
 def test_the_check_compares_with_the_fix_one_horizon_back() -> None:
-    check = ConsistencyCheck(LIMITS)
+    check = ConsistencyCheck(LIMITS, ConsistencyConfig(warmup_s=0.0))
     check.reference.heading_known = True  # at rest, heading east
     assert check.judge(0.0, 0.0, 0.0).horizons == ()
     check.on_fix(0.0, 0.0, 0.0, clean=True, trusted=True, max_gap_s=2.0)
@@ -175,7 +177,7 @@ def test_bundled_calibration_on_a_synthetic_drive(drive: PreparedDrive) -> None:
 def test_a_bad_consistency_section_is_a_clear_error(tmp_path: Path) -> None:
     document = json.loads(bundled_path("calibration.json").read_text())
     good = document["predictors"]["mlp"]["consistency"]
-    assert consistency_from_dict(good, "x").horizons[0].horizon_s == 1.0
+    assert consistency_from_dict(good, "x").horizons[0].horizon_s == 10.0
     for key, value, message in (("gps_noise_m", 0.0, "gps_noise_m: must be positive"),
                                 ("distance_sigma", -1.0, "distance_sigma: must be at least 0"),
                                 ("bias_sigma_rps", "a", "bias_sigma_rps: must be a finite"),

@@ -8,12 +8,13 @@ r between GPS and dead-reckoning, the distance d and the bias lever L since the 
   of r² on (1, d², L²) over all horizons (σ_gps from the standstill noise when the fit
   leaves it below that), then scaled so that the 95th percentile of r/σ is 1.
 - Per horizon: z_threshold = margin × the largest clean z, with the leave-one-session-out
-  margin of the static thresholds (``loso_margin``); the CUSUM's slack k is the largest
-  clean z (a lower slack integrates the slow reference's sustained lag in long curves and
-  at highway speed into false alarms), its decision level h = ``CUSUM_MARGIN`` (3) × the largest clean CUSUM,
-  and at least ``MIN_CUSUM_LEVEL`` (30: three seconds of z one unit above the slack). A
-  fixed margin, not the leave-one-out one: the CUSUM maxima of clean sessions scatter far
-  more than their z maxima.
+  margin of the static thresholds (``loso_margin``) but at least ``MIN_Z_MARGIN`` (1.5);
+  the CUSUM's slack k is ``CUSUM_SLACK`` (0.9) × that threshold (a lower slack integrates
+  the slow reference's sustained lag in long curves and at highway speed into false alarms:
+  on the real RAV4 capture z sits near 0.86 of a tighter threshold for tens of seconds), and
+  its decision level h = ``CUSUM_MARGIN`` (3) × the largest clean CUSUM, at least
+  ``MIN_CUSUM_LEVEL`` (30). A fixed margin, not the leave-one-out one: the CUSUM maxima of
+  clean sessions scatter far more than their z maxima.
 - The latched track (dead-reckoning with the learning reference) error per metre, from
   windows of ``TRACK_WINDOWS_S`` over the clean drives: the 95th percentile of r/d.
 """
@@ -31,10 +32,15 @@ from numpy.typing import NDArray
 
 from gpsguard.core.consistency import ConsistencyCalibration, ErrorModel, HorizonLimits
 
-HORIZONS_S = (1.0, 10.0, 60.0)
+HORIZONS_S = (10.0, 60.0)
 TRACK_WINDOWS_S = (60.0, 300.0, 600.0)
 MIN_TRACK_DISTANCE_M = 100.0
+MIN_Z_MARGIN = 1.5
+"""The z thresholds' margin is at least this: clean drives outside the calibration set
+(and the real RAV4 capture) reach 1.2-1.3 × the calibration sessions' largest z."""
 MIN_CUSUM_LEVEL = 30.0
+CUSUM_SLACK = 0.9
+"""The CUSUM's slack as a fraction of the z threshold."""
 CUSUM_MARGIN = 3.0
 UNIT_MODEL = ErrorModel(1.0, 0.0, 0.0, 0.0)
 
@@ -138,10 +144,11 @@ def horizon_limits(samples: Sequence[ConsistencySamples], model: ErrorModel,
         if all_z.size == 0:
             raise ValueError(f"consistency calibration: no fix judged over the {h:g} s horizon")
         z_max = [float(z.max()) for z in per_session if z.size]
-        slack = max(z_max)
+        z_threshold = max(MIN_Z_MARGIN, margin_of(z_max)) * max(z_max)
+        slack = CUSUM_SLACK * z_threshold
         s_max = [_cusum_max(z, slack) for z in per_session if z.size]
         level = max(MIN_CUSUM_LEVEL, CUSUM_MARGIN * max(s_max))
-        limits.append(HorizonLimits(h, margin_of(z_max) * max(z_max), slack, level))
+        limits.append(HorizonLimits(h, z_threshold, slack, level))
     return tuple(limits)
 
 

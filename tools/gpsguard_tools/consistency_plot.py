@@ -71,7 +71,7 @@ def _plot(rows: dict[str, list[tuple[float, float, bool, dict[float, float]]]], 
     axes[0].axhline(threshold_m, color="tab:red", ls="--", label="static threshold")
     axes[0].set_ylabel("per-epoch error (m)")
     axes[0].legend(loc="upper right", fontsize=8)
-    for horizon in (1.0, 10.0, 60.0):
+    for horizon in (10.0, 60.0):
         z = np.array([r[3].get(horizon, np.nan) for r in latched])
         axes[1].plot(t[keep], z[keep], lw=0.8, label=f"{horizon:g} s horizon")
     axes[1].axhline(1.0, color="tab:red", ls="--", label="threshold")

@@ -8,7 +8,7 @@ clean-looking epochs, so a slow drift drags the prediction along with it.
 Here the car is dead-reckoned with the check's own, several times slower copy of the
 odometry reference (it pulls its heading toward the GPS by at most 0.3 deg/s, against the
 monitor's 1 deg/s, and learns only from fixes the check trusts), and every fix that raises
-no alarm is remembered. At each fix, for each horizon (1 s, 10 s, 60 s by default), the
+no alarm is remembered. At each fix, for each horizon of the calibration (10 s and 60 s), the
 GPS displacement since the newest remembered fix at least one horizon old is compared
 with the dead-reckoned one. A drift is seen before the slow reference can absorb it;
 during an alarm no fix is remembered, so the comparison reaches back to the last clean
@@ -24,6 +24,10 @@ normalised residual z = |r| / σ of each horizon against a calibrated threshold 
 the longest horizon not older than the fix compared with: after a gap, or during an alarm,
 that fix is older than its horizon), plus a
 CUSUM S ← max(0, S + z − k) per horizon, so a small but persistent excess accumulates.
+
+For ``warmup_s`` (30 s) after the heading is first known (at the start, or after it was
+lost) the slow reference follows the monitor's and nothing is judged: the per-epoch checks
+alone guard that stretch.
 
 A fix is remembered when it raises no alarm (none latched, the per-epoch checks clean,
 every horizon's score at most 1); it teaches the slow reference only when every score is
@@ -98,16 +102,21 @@ class ConsistencyCalibration:
 
 @dataclass(frozen=True)
 class ConsistencyConfig:
+    warmup_s: float = 30.0
+    """After the heading is first known the slow reference follows the monitor's for this
+    long and nothing is judged: a heading learnt from a few metres of GPS at speed is off
+    by a degree or two, more than the slow reference may correct at once."""
     trust_fraction: float = 1.0
     """A clean fix teaches the slow reference only while every horizon's score is below this."""
     agree_s: float = 3.0
     """A latched alarm clears after the GPS agrees with the track for this long."""
     clear_sigmas: float = 3.0
     """Agreement: the GPS within this many σ of the latched track's expected error."""
-    clear_z: float = 1.5
+    clear_z: float = 3.0
     """…while every horizon's z is below this many times its threshold: the slow reference,
     frozen since the alarm, is compared with fixes from before it, and a drift that goes
-    on keeps failing that; a genuine return passes it even after a long alarm."""
+    on keeps failing that for a while; a genuine return passes it even after a long alarm,
+    where the frozen reference is off by tens of metres."""
     clear_fraction: float = 0.5
     """…but never more than this fraction of the largest disagreement seen while latched
     (nor less than ``clear_sigmas`` × the fix noise): the track's expected error grows
@@ -215,6 +224,11 @@ class ConsistencyCheck:
         self._pending = [0.0, 0.0]
         self._pending_s = 0.0
         self._last_fix: tuple[float, float] | None = None
+        self._warm_s = 0.0
+
+    @property
+    def warming_up(self) -> bool:
+        return not self.reference.heading_known or self._warm_s < self.config.warmup_s
 
     def advance(self, main: OdometryReference, window_heading_rad: NDArray[np.float64],
                 body_disp_m: NDArray[np.float64], heading_change_rad: float, duration_s: float,
@@ -223,8 +237,14 @@ class ConsistencyCheck:
         reference, ``main``, initialises this one's heading when it knows its own)."""
         ref = self.reference
         if not ref.heading_known and main.heading_known:
-            ref.heading_rad, ref.bias_rps, ref.scale = main.heading_rad, main.bias_rps, main.scale
             ref.heading_known = True
+            self._warm_s = 0.0
+        if ref.heading_known and self._warm_s < self.config.warmup_s:
+            ref.heading_rad, ref.bias_rps, ref.scale = main.heading_rad, main.bias_rps, main.scale
+            self._warm_s += duration_s
+            if self._warm_s >= self.config.warmup_s:
+                self._entries.clear()  # remembered while following the monitor's
+                self._times.clear()
         if ref.heading_known:
             de, dn = ref.predict_en(window_heading_rad, body_disp_m)
             self._dr[0] += de
@@ -246,8 +266,10 @@ class ConsistencyCheck:
     def judge(self, t_s: float, east_m: float, north_m: float) -> ConsistencyResult:
         """Compare a fix with the trusted fix one horizon back; updates the CUSUMs."""
         model = self.calibration.model
-        results = []
+        results: list[HorizonResult] = []
         score, worst = 0.0, 0.0
+        if self.warming_up:
+            return ConsistencyResult((), 0.0, 0.0)
         for i, lim in enumerate(self.calibration.horizons):
             k = bisect.bisect_right(self._times, t_s - lim.horizon_s + 1e-6) - 1
             if k < 0:
