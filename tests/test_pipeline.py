@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gpsguard.artifacts import bundled_path, load_calibration, load_model
+from gpsguard.artifacts import bundled_path, load_calibration, load_consistency, load_model
 from gpsguard.cli import main
 from gpsguard.core.detector import Detector
 from gpsguard.core.monitor import GPSGUARD, Monitor
@@ -35,10 +35,11 @@ def flagged_epochs(drive: Drive, front_end: FrontEndConfig | None = None,
     model = load_model(bundled_path("model.npz"))
     calibration = load_calibration(bundled_path("calibration.json"), model)
     prepared = prepare_drive(drive, front_end)
-    monitor = Monitor(Detector(calibration), OdometryReference(reference), GPSGUARD)
+    monitor = Monitor(Detector(calibration), OdometryReference(reference), GPSGUARD,
+                      load_consistency(bundled_path("calibration.json"), model))
     fixes = epoch_fixes(prepared, prepared.gps_east_m, prepared.gps_north_m)
     run = run_monitor(monitor, prepared, predict_bodies(prepared, model), fixes)
-    return int(run.flagged.sum())
+    return int(run.alarmed.sum())
 
 
 @pytest.fixture(scope="module")
@@ -67,8 +68,8 @@ def test_short_end_to_end_evaluate_writes_the_report(tmp_path: Path) -> None:
                  str(out), "--quiet", "--attacks", "turn-by-turn", "stop", "small-bias"]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["profile"] == "hdd-like"
-    assert set(report["detectors"]) == {"gpsguard", "paper", "static-only", "dead-reckoning",
-                                        "chi2-gate"}
+    assert set(report["detectors"]) == {"gpsguard", "gpsguard-epoch", "paper", "static-only",
+                                        "dead-reckoning", "chi2-gate"}
     for row in report["detectors"].values():
         for attack, entry in row.items():
             if entry["runs"]:
@@ -76,6 +77,9 @@ def test_short_end_to_end_evaluate_writes_the_report(tmp_path: Path) -> None:
                     assert 0.0 <= entry[metric]["mean"] <= 1.0, (attack, metric)
     small_bias = report["detectors"]["gpsguard"]["small-bias"]
     assert small_bias["runs"] == 1 and small_bias["sensitivity"]["mean"] > 0.95
+    # the held offset after the ramp: the latched alarm stays, the per-epoch one does not
+    assert small_bias["offset_sensitivity"]["mean"] > 0.95
+    assert report["detectors"]["gpsguard-epoch"]["small-bias"]["offset_sensitivity"]["mean"] < 0.5
     assert report["clean"]["gpsguard"]["false_alarms"] == 0
     assert (out / "report.md").read_text().startswith("# Evaluation")
     assert (out / "roc.png").stat().st_size > 10_000

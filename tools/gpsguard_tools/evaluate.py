@@ -4,6 +4,9 @@ For each attack type, every session × repeat gets one attack instance at a rand
 (seeded from ``(seed, session, attack, repeat)``); every detector row runs over the whole
 spoofed session. Per run: per-epoch accuracy, sensitivity, specificity and AUC over all
 epochs with a GPS fix, and the detection delay (onset → first flagged attacked epoch).
+On the offset label (the position is spoofed) the monitor's alarm — latched or not — gives
+``offset_sensitivity``/``offset_specificity`` and the alarm delay (onset → first alarm),
+which is the detection delay reported for the drift attacks.
 Clean runs give false alarms per hour (alarm onsets per hour of driving).
 Sessions are spread over ``jobs`` worker processes; each worker caches its prepared drives.
 """
@@ -22,9 +25,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gpsguard.artifacts import bundled_path, load_calibration, load_calibration_document, load_model
+from gpsguard.artifacts import (
+    bundled_path,
+    load_calibration,
+    load_calibration_document,
+    load_consistency,
+    load_model,
+)
 from gpsguard.core.detector import Detector
-from gpsguard.core.monitor import GPSGUARD, PAPER, Monitor
+from gpsguard.core.monitor import GPSGUARD_EPOCH, GPSGUARD_LATCHED, PAPER, Monitor
 from gpsguard.core.predictor import DeadReckoningPredictor, Predictor
 from gpsguard_tools import attacks, hdd
 from gpsguard_tools.metrics import alarm_onsets, run_metrics
@@ -37,7 +46,7 @@ from gpsguard_tools.prepare import (
     run_monitor,
 )
 
-ROWS = ("gpsguard", "paper", "static-only", "dead-reckoning", "chi2-gate")
+ROWS = ("gpsguard", "gpsguard-epoch", "paper", "static-only", "dead-reckoning", "chi2-gate")
 CLEAN = "clean"
 SCALED_RATIO = 1.41 / 1.79
 """The paper's step-to-threshold ratio, used for small-bias-scaled."""
@@ -50,6 +59,8 @@ class EvalSetup:
     attack_kinds: tuple[str, ...]
     repeats: int
     seed: int
+    drift_mps: float | None = None
+    """slow-drift's rate when fixed (``--drift-mps``); None = drawn per run."""
 
 
 @dataclass
@@ -79,6 +90,7 @@ class Rows:
         self.dr = DeadReckoningPredictor()
         self.cal_mlp = load_calibration(setup.calibration_path, self.mlp)
         self.cal_dr = load_calibration(setup.calibration_path, self.dr)
+        self.consistency_mlp = load_consistency(setup.calibration_path, self.mlp)
         # the method as published has no standstill check
         self.cal_paper = replace(self.cal_mlp, standstill_threshold_m=math.inf)
         self.gps_noise_m = float(load_calibration_document(setup.calibration_path)
@@ -91,18 +103,25 @@ class Rows:
         threshold = self.cal_mlp.displacement_threshold_m
         return SCALED_RATIO * threshold if threshold < 1.41 else None
 
+    def epsilon_m(self) -> float:
+        """The calibration's ε0 = k·σ0, what stealthy-drift stays under."""
+        return self.cal_mlp.epsilon_sigmas * self.cal_mlp.sigma0_m
+
     def build(self) -> dict[str, tuple[str, Callable[[], EpochMonitor]]]:
         """Row name → (predictor key, monitor factory)."""
         from gpsguard_tools.baselines import chi2_gate_monitor
 
         return {
-            "gpsguard": ("mlp", lambda: Monitor(Detector(self.cal_mlp), config=GPSGUARD)),
+            "gpsguard": ("mlp", lambda: Monitor(Detector(self.cal_mlp), config=GPSGUARD_LATCHED,
+                                                consistency=self.consistency_mlp)),
+            "gpsguard-epoch": ("mlp", lambda: Monitor(Detector(self.cal_mlp),
+                                                      config=GPSGUARD_EPOCH)),
             "paper": ("mlp", lambda: Monitor(Detector(self.cal_paper, paper_types=True),
                                              config=PAPER)),
             "static-only": ("mlp", lambda: Monitor(Detector(self.cal_mlp, adaptive=False),
-                                                   config=GPSGUARD)),
+                                                   config=GPSGUARD_EPOCH)),
             "dead-reckoning": ("dead-reckoning", lambda: Monitor(Detector(self.cal_dr),
-                                                                 config=GPSGUARD)),
+                                                                 config=GPSGUARD_EPOCH)),
             "chi2-gate": ("dead-reckoning", lambda: chi2_gate_monitor(self.gps_noise_m)),
         }
 
@@ -156,7 +175,7 @@ def run_task(setup: EvalSetup, session_index: int, path: str, attack: str) -> Ta
     if attack == CLEAN:
         for row, (key, factory) in factories.items():
             run = run_monitor(factory(), prepared, bodies[key], clean)
-            result.clean_alarms[row] = alarm_onsets(run.flagged, run.decided)
+            result.clean_alarms[row] = alarm_onsets(run.alarmed, run.decided)
             result.epochs += len(clean)
         result.clean_hours = float(prepared.epoch_t_s[-1] - prepared.t0_s) / 3600.0
         return result
@@ -170,7 +189,8 @@ def run_task(setup: EvalSetup, session_index: int, path: str, attack: str) -> Ta
             # only run when the static threshold is below the paper's 1.41 m step
             spec = None
         else:
-            spec = attacks.draw_attack(attack, track, rng, scaled)
+            spec = attacks.draw_attack(attack, track, rng, scaled, rows.epsilon_m(),
+                                       setup.drift_mps)
         if spec is None:
             result.records += [RunRecord(r, attack, prepared.name, repeat, False)
                                for r in factories]
@@ -182,7 +202,7 @@ def run_task(setup: EvalSetup, session_index: int, path: str, attack: str) -> Ta
         for row, (key, factory) in factories.items():
             run = run_monitor(factory(), prepared, bodies[key], spoofed)
             m = run_metrics(run.decided | has_fix, labels.attacked, run.flagged, run.score,
-                            prepared.epoch_t_s, spec.onset_s)
+                            prepared.epoch_t_s, spec.onset_s, labels.offset, run.alarmed)
             result.records.append(RunRecord(row, attack, prepared.name, repeat, True,
                                             dict(m.__dict__)))
             scored = has_fix
@@ -220,11 +240,12 @@ def evaluate(session_paths: Sequence[Path], setup: EvalSetup, jobs: int,
 
 
 def default_setup(model: Path | None, calibration: Path | None, repeats: int, seed: int,
-                  attack_kinds: Sequence[str] | None = None) -> EvalSetup:
+                  attack_kinds: Sequence[str] | None = None,
+                  drift_mps: float | None = None) -> EvalSetup:
     model_path = model or bundled_path("model.npz")
     calibration_path = calibration or bundled_path("calibration.json")
     kinds = tuple(attack_kinds) if attack_kinds else attacks.ATTACK_KINDS
-    return EvalSetup(model_path, calibration_path, kinds, repeats, seed)
+    return EvalSetup(model_path, calibration_path, kinds, repeats, seed, drift_mps)
 
 
 def default_jobs() -> int:
