@@ -178,16 +178,13 @@ def straight_drive_with_utc(utc_of: Any, seconds: float = 90.0, step_at_s: float
                             step_m: float = 0.0) -> list[Any]:
     """A car driving east at 15 m/s, CAN at 100 Hz, GPS at 10 Hz whose UTC label for true
     time t is ``utc_of(t)``; returns (true time, verdict) for every judged epoch."""
-    from gpsguard.artifacts import bundled_path, load_calibration, load_model
-    from gpsguard.core.detector import Detector
+    from gpsguard.artifacts import bundled_path, gpsguard_monitor, load_model
     from gpsguard.core.geo import LocalFrame
-    from gpsguard.core.monitor import GPSGUARD, Monitor
     from gpsguard.nmea import GpsEpoch
     from gpsguard.runtime.pipeline import LivePipeline
 
     model = load_model(bundled_path("model.npz"))
-    pipeline = LivePipeline(Monitor(Detector(load_calibration(bundled_path("calibration.json"),
-                                                              model)), config=GPSGUARD),
+    pipeline = LivePipeline(gpsguard_monitor(bundled_path("calibration.json"), model),
                             model, 0.25, 0.25)
     frame = LocalFrame(37.4, -122.0)
     out = []

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gpsguard.artifacts import bundled_path, load_calibration, load_model
-from gpsguard.core.detector import AttackType, Detector
-from gpsguard.core.monitor import GPSGUARD, GpsFix, Monitor
+from gpsguard.artifacts import bundled_path, gpsguard_monitor, load_model
+from gpsguard.core.detector import AttackType
+from gpsguard.core.monitor import GpsFix
 from gpsguard.frames import DaemonState
 from gpsguard_tools.drive import Drive
 from gpsguard_tools.prepare import epoch_fixes, predict_bodies, prepare_drive
@@ -70,8 +70,7 @@ def run_offline(drive: Drive, tunnel: Tunnel, attacked: bool) -> OfflineRun:
                                    drive.yaw_rate_dps_cw, track.t_s, track.lat_deg,
                                    track.lon_deg))
     model = load_model(bundled_path("model.npz"))
-    monitor = Monitor(Detector(load_calibration(bundled_path("calibration.json"), model)),
-                      config=GPSGUARD)
+    monitor = gpsguard_monitor(bundled_path("calibration.json"), model)
     rel = prepared.epoch_t_s - prepared.epoch_t_s[0]
     fixes: list[GpsFix | None] = [
         None if tunnel.start_s <= r < tunnel.end_s else fix
