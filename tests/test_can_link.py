@@ -161,7 +161,7 @@ def test_without_a_factory_the_same_bus_is_retried() -> None:
 
 def test_backoff_doubles_up_to_its_cap() -> None:
     backoff = Backoff(first_s=0.1, max_s=5.0)
-    assert [backoff.delay_s(n) for n in (1, 2, 3, 6, 7, 50)] == pytest.approx(
+    assert [backoff.delay_s(n) for n in (0, 1, 2, 5, 6, 49)] == pytest.approx(
         [0.1, 0.2, 0.4, 3.2, 5.0, 5.0])
 
 

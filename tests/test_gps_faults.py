@@ -12,7 +12,7 @@ import pytest
 
 from gpsguard.core.detector import AttackType
 from gpsguard.frames import DaemonState
-from gpsguard.runtime.gps_source import Backoff
+from gpsguard.runtime.gps_source import GPS_BACKOFF
 from gpsguard_tools.attacks import AttackSpec
 from gpsguard_tools.demo import ScenarioResult, run_scenario
 from gpsguard_tools.evaluate import attack_track
@@ -64,7 +64,7 @@ def test_the_daemon_reconnects_and_reports_ok_again(unplugged: tuple[ScenarioRes
     assert (stats.outages, stats.reconnects) == (2, 2)
     for (a, b), outage_s in zip(GONE, stats.outage_s, strict=True):
         print(f"device gone {b - a:.0f} s: reconnected {outage_s - (b - a):.2f} s after it was back")
-        assert b - a <= outage_s <= b - a + Backoff().max_s + 2.0
+        assert b - a <= outage_s <= b - a + GPS_BACKOFF.max_s + 2.0
     ends = [b for _, b in GONE[1:]] + [onset_rel_s]
     for (_, back), until in zip(GONE, ends, strict=True):
         after = states_between(result, back + SETTLE_S, min(until, back + 20.0))

@@ -17,7 +17,7 @@ from gpsguard.frames import DaemonState
 from gpsguard.nmea import NmeaReader, format_gga, format_rmc
 from gpsguard.runtime.clock import ScaledClock
 from gpsguard.runtime.events import StateTracker
-from gpsguard.runtime.gps_source import Backoff, GpsdLines, GpsLink, GpsSource
+from gpsguard.runtime.gps_source import GPS_BACKOFF, GpsdLines, GpsLink, GpsSource
 
 RATE = 200.0
 """The scripted sources run on a clock 200x faster than real time: 10 s of backoff is 50 ms."""
@@ -81,8 +81,8 @@ def run_source(device: Device, clock: ScaledClock, stop_after_bytes: bytes,
 
 
 def test_backoff_doubles_from_half_a_second_up_to_ten() -> None:
-    assert [Backoff().delay_s(k) for k in range(8)] == [0.5, 1.0, 2.0, 4.0, 8.0, 10.0, 10.0, 10.0]
-    assert Backoff().delay_s(10_000) == 10.0
+    assert [GPS_BACKOFF.delay_s(k) for k in range(8)] == [0.5, 1.0, 2.0, 4.0, 8.0, 10.0, 10.0, 10.0]
+    assert GPS_BACKOFF.delay_s(10_000) == 10.0
 
 
 def test_a_device_that_vanishes_and_comes_back_is_reopened_and_logged_once_per_outage(

@@ -28,10 +28,11 @@ import errno
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import can
+
+from gpsguard.runtime.backoff import Backoff
 
 BACKOFF_FIRST_S = 0.1
 BACKOFF_MAX_S = 2.0
@@ -48,15 +49,8 @@ CAN_ERR_CRTL_TX_PASSIVE = 0x20
 CAN_ERR_CRTL_ACTIVE = 0x40
 
 
-@dataclass(frozen=True)
-class Backoff:
-    """Real seconds between attempts to open the bus: doubling from ``first_s`` to ``max_s``."""
-
-    first_s: float = BACKOFF_FIRST_S
-    max_s: float = BACKOFF_MAX_S
-
-    def delay_s(self, attempt: int) -> float:
-        return float(min(self.max_s, self.first_s * 2.0 ** max(0, attempt - 1)))
+CAN_BACKOFF = Backoff(first_s=BACKOFF_FIRST_S, max_s=BACKOFF_MAX_S)
+"""Reopening the CAN bus, in real seconds: 0.1 s doubling to 2 s."""
 
 
 class CanLink:
@@ -64,7 +58,7 @@ class CanLink:
 
     def __init__(self, bus: can.BusABC, open_bus: Callable[[], can.BusABC] | None,
                  on_frame: Callable[[can.Message], None],
-                 on_event: Callable[[str, Any], None], backoff: Backoff = Backoff()) -> None:
+                 on_event: Callable[[str, Any], None], backoff: Backoff = CAN_BACKOFF) -> None:
         self.bus = bus
         self.open_bus = open_bus
         self.on_frame = on_frame
@@ -135,7 +129,7 @@ class CanLink:
         assert self.open_bus is not None and self._outage_s is not None
         while not self._stop.is_set():
             self._attempt += 1
-            if self._stop.wait(self.backoff.delay_s(self._attempt)):
+            if self._stop.wait(self.backoff.delay_s(self._attempt - 1)):
                 return
             try:
                 fresh = self.open_bus()

@@ -17,6 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from gpsguard.runtime.backoff import Backoff
 from gpsguard.runtime.clock import Clock
 
 log = logging.getLogger("gpsguard")
@@ -40,17 +41,8 @@ class GpsLink(Protocol):
     def close(self) -> None: ...
 
 
-@dataclass(frozen=True)
-class Backoff:
-    """Capped exponential backoff between reopen attempts, in daemon-clock seconds."""
-
-    first_s: float = 0.5
-    max_s: float = 10.0
-    factor: float = 2.0
-
-    def delay_s(self, attempt: int) -> float:
-        """Wait before reopen attempt ``attempt`` (0 = the first after a failure)."""
-        return min(self.max_s, self.first_s * self.factor ** min(attempt, 64))
+GPS_BACKOFF = Backoff(first_s=0.5, max_s=10.0)
+"""Reopening a lost GPS link, in daemon-clock seconds: 0.5 s doubling to 10 s."""
 
 
 @dataclass
@@ -75,7 +67,7 @@ class GpsSource:
         self.name = name
         self.opener = opener
         self.clock = clock
-        self.backoff = backoff if backoff is not None else Backoff()
+        self.backoff = backoff if backoff is not None else GPS_BACKOFF
         self.stats = SourceStats()
 
     def run(self, stop: threading.Event, on_data: Callable[[bytes], None],
