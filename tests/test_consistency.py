@@ -214,3 +214,27 @@ def test_the_daemon_state_follows_the_latch_and_says_why_it_cleared() -> None:
     assert onset[0] == "onset" and 60.0 < onset[1] < 62.0
     assert clear[0] == "clear" and clear[1] > 80.0
     assert clear[2] is not None and clear[2].startswith("gps agrees with the dead-reckoned track")
+
+
+def test_a_latch_raised_before_any_heading_is_known_clears_when_the_per_epoch_checks_calm() -> None:
+    """A fake drive-off while the car stands at the start of a drive, then the GPS snaps back
+    and the car drives away: with no heading at the latch there is no track to dead-reckon, so
+    the latch must not outlive the per-epoch hold (it used to stay up to the end of the drive)."""
+    from gpsguard.artifacts import bundled_path, gpsguard_monitor, load_model
+    from gpsguard_tools.drive import Drive
+    from gpsguard_tools.prepare import run_monitor
+    from gpsguard_tools.replay_cli import attacked_track
+
+    drive = synthesize_drive(31, 1.0)
+    onset = float(drive.speed_t_s[0]) + 14.0
+    spec = attacks.AttackSpec("stop", onset, ramp_s=1.0, hold_s=2.5, magnitude=5.0)
+    track = attacked_track(drive, [spec], 10.0)
+    prepared = prepare_drive(Drive(drive.name, drive.speed_t_s, drive.speed_kmh, drive.yaw_t_s,
+                                   drive.yaw_rate_dps_cw, track.t_s, track.lat_deg, track.lon_deg))
+    model = load_model(bundled_path("model.npz"))
+    monitor = gpsguard_monitor(bundled_path("calibration.json"), model)
+    run = run_monitor(monitor, prepared, predict_bodies(prepared, model),
+                      epoch_fixes(prepared, prepared.gps_east_m, prepared.gps_north_m))
+    alarmed_t = prepared.epoch_t_s[run.alarmed]
+    assert alarmed_t.size and alarmed_t.min() < onset + 1.0  # the attack is caught
+    assert alarmed_t.max() < onset + 1.0 + 2.5 + 1.0  # and the alarm ends with it

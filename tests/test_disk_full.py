@@ -109,7 +109,8 @@ def test_a_full_log_disk_costs_records_but_never_an_alert(tmp_path: Path,
                                                           caplog: pytest.LogCaptureFixture) -> None:
     drive = synthesize_drive(77, 1.5)
     start = float(drive.speed_t_s[0])
-    spec = AttackSpec("turn-by-turn", start + 20.0, ramp_s=1.0, hold_s=200.0, magnitude=25.0)
+    # ends at 51 s, after the disk came back (40 s): its clear must be logged
+    spec = AttackSpec("turn-by-turn", start + 20.0, ramp_s=1.0, hold_s=30.0, magnitude=25.0)
     events = list(drive_events(drive, attacked_track(drive, [spec], 10.0), FrameCodec()))
     with log_folder(tmp_path / "faults") as real:
         before = earlier_records(tmp_path / "faults")

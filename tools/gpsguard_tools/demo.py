@@ -300,6 +300,11 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: Iterabl
     daemon = build_daemon(config, daemon_bus, clock)
     worker = threading.Thread(target=daemon.run, name="gpsguard-daemon")
     worker.start()
+    # the receiver is plugged in before the drive starts: opening a serial port flushes what
+    # was written to it before, so replaying earlier would lose the first epoch
+    deadline = time.monotonic() + 5.0
+    while daemon.gps.stats.connects == 0 and time.monotonic() < deadline:
+        time.sleep(0.005)
     announced: set[int] = set()
 
     def progress(_stats: Any, t_rel: float) -> None:

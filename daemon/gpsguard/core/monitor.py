@@ -264,17 +264,27 @@ class Monitor:
                 # the per-epoch checks see its shape now: an attack the horizons caught early
                 self._alarm = verdict.attack
                 self._by_consistency = False
-            agrees, residual, tolerance = self.consistency.track_agrees(fix.east_m, fix.north_m)
-            # both must agree: the track (learning reference: a held offset shows) and the
-            # slow reference, frozen since the last clean fix (a drift that goes on shows)
-            agrees = agrees and result.z_score <= cfg.clear_z and not verdict.anomalous
-            self._agree_s = self._agree_s + dt if agrees else 0.0
-            if self._agree_s >= cfg.agree_s - 1e-9:
-                cleared = (f"gps agrees with the dead-reckoned track for {self._agree_s:.1f} s "
-                           f"(off by {residual:.2f} m, tolerance {tolerance:.2f} m; "
-                           f"consistency z {result.z_score:.2f} of its threshold)")
-                self._alarm = AttackType.NONE
-                self.consistency.reanchor(self.reference)
+            if not self.consistency.reference.heading_known:
+                # latched before any heading was known (a standstill since the start): there
+                # is no track to dead-reckon once the car moves, so the per-epoch hold decides
+                if verdict.attack is AttackType.NONE:
+                    cleared = ("no heading to dead-reckon the latched track with; the per-epoch "
+                               f"checks were calm for {self.config.hold_clear_epochs} epochs")
+                    self._alarm = AttackType.NONE
+                    self.consistency.reanchor(self.reference)
+            else:
+                agrees, residual, tolerance = self.consistency.track_agrees(fix.east_m,
+                                                                            fix.north_m)
+                # both must agree: the track (learning reference: a held offset shows) and the
+                # slow reference, frozen since the last clean fix (a drift that goes on shows)
+                agrees = agrees and result.z_score <= cfg.clear_z and not verdict.anomalous
+                self._agree_s = self._agree_s + dt if agrees else 0.0
+                if self._agree_s >= cfg.agree_s - 1e-9:
+                    cleared = (f"gps agrees with the dead-reckoned track for {self._agree_s:.1f} s "
+                               f"(off by {residual:.2f} m, tolerance {tolerance:.2f} m; "
+                               f"consistency z {result.z_score:.2f} of its threshold)")
+                    self._alarm = AttackType.NONE
+                    self.consistency.reanchor(self.reference)
         clean = self._alarm is AttackType.NONE and not verdict.anomalous
         trusted = (clean and decision.score < self.config.trust_score
                    and result.score < cfg.trust_fraction)
