@@ -12,17 +12,20 @@ from __future__ import annotations
 
 import calendar
 import math
+from collections import deque
 from datetime import UTC, date, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
 import can
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gpsguard.frames import DaemonState, FrameCodec
 from gpsguard.nmea import NmeaReader, format_rmc, with_checksum
 from gpsguard.runtime.clock import ScaledClock
-from gpsguard.runtime.timebase import UtcTracker
+from gpsguard.runtime.timebase import SlidingMin, UtcTracker
 from gpsguard_tools import demo
 from gpsguard_tools.replay import Replayer, drive_events
 from gpsguard_tools.replay_cli import attacked_track
@@ -223,3 +226,18 @@ def test_a_utc_jump_neither_alarms_nor_blinds_the_detector(name: str, utc_of: An
     assert set(range(35, 60)) <= seconds_judged, name
     # and a 3 m position jump at 60 s is still caught
     assert any(v.anomalous for t, v in verdicts if 60.0 <= t < 61.5), name
+
+
+@settings(max_examples=300, deadline=None, derandomize=True, database=None)
+@given(st.integers(1, 12), st.lists(st.one_of(st.floats(-1e3, 1e3), st.none()), max_size=200))
+def test_sliding_min_is_the_min_of_the_last_window_values(window: int,
+                                                          ops: list[float | None]) -> None:
+    fast, slow = SlidingMin(window), deque[float](maxlen=window)
+    for op in ops:  # None: clear
+        if op is None:
+            fast.clear()
+            slow.clear()
+            continue
+        fast.append(op)
+        slow.append(op)
+        assert fast.min() == min(slow) and len(fast) == len(slow)

@@ -7,7 +7,8 @@ covers between two GPS epochs.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -36,21 +37,32 @@ class LocalFrame:
 
     origin_lat_deg: float
     origin_lon_deg: float
+    _cos_lat0: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_cos_lat0", float(np.cos(np.radians(self.origin_lat_deg))))
 
     def to_east_north(self, lat_deg: ArrayLike,
                       lon_deg: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(east_m, north_m) of the given points."""
         lat = np.asarray(lat_deg, dtype=np.float64)
         lon = np.asarray(lon_deg, dtype=np.float64)
-        cos_lat0 = np.cos(np.radians(self.origin_lat_deg))
+        cos_lat0 = self._cos_lat0
         east = EARTH_RADIUS_M * cos_lat0 * np.radians(lon - self.origin_lon_deg)
         north = EARTH_RADIUS_M * np.radians(lat - self.origin_lat_deg)
+        return east, north
+
+    def point_to_east_north(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        """``to_east_north`` of one point, in plain floats (the same arithmetic, the same
+        result; numpy's per-call cost on a scalar is many times the arithmetic)."""
+        east = EARTH_RADIUS_M * self._cos_lat0 * math.radians(lon_deg - self.origin_lon_deg)
+        north = EARTH_RADIUS_M * math.radians(lat_deg - self.origin_lat_deg)
         return east, north
 
     def to_lat_lon(self, east_m: ArrayLike,
                    north_m: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(lat_deg, lon_deg) of the given east/north points; inverse of ``to_east_north``."""
-        cos_lat0 = np.cos(np.radians(self.origin_lat_deg))
+        cos_lat0 = self._cos_lat0
         lat = self.origin_lat_deg + np.degrees(np.asarray(north_m, dtype=np.float64) / EARTH_RADIUS_M)
         lon = self.origin_lon_deg + np.degrees(
             np.asarray(east_m, dtype=np.float64) / (EARTH_RADIUS_M * cos_lat0))

@@ -14,8 +14,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from gpsguard.core.align import GRID_DT_S, WINDOW_SAMPLES
 from gpsguard.core.geo import LocalFrame
 from gpsguard.core.monitor import GpsFix, Monitor, Verdict
@@ -137,8 +135,7 @@ class LivePipeline:
         stale = False
         for j in range(steps):
             t0 = start + j * step
-            grid = np.asarray(t0 + (np.arange(WINDOW_SAMPLES) + 0.5) * (step / WINDOW_SAMPLES),
-                              dtype=np.float64)
+            grid = [t0 + (i + 0.5) * (step / WINDOW_SAMPLES) for i in range(WINDOW_SAMPLES)]
             speed, ok_v = self.speed.sample(grid)
             yaw, ok_w = self.yaw_rate.sample(grid)
             if not (ok_v.all() and ok_w.all()):
@@ -156,9 +153,9 @@ class LivePipeline:
         if self.frame is None or _far(self.frame, epoch.lat_deg, epoch.lon_deg):
             self.frame = LocalFrame(epoch.lat_deg, epoch.lon_deg)
             self.monitor.restart_gps()  # a new frame: no displacement across it
-        east, north = self.frame.to_east_north(epoch.lat_deg, epoch.lon_deg)
+        east, north = self.frame.point_to_east_north(epoch.lat_deg, epoch.lon_deg)
         # speed is derived from the fixes, as in calibration (HDD has no Doppler speed)
-        return GpsFix(t_fix, float(east), float(north))
+        return GpsFix(t_fix, east, north)
 
 
 def _far(frame: LocalFrame, lat_deg: float, lon_deg: float) -> bool:

@@ -20,6 +20,41 @@ from collections import deque
 DAY_S = 86_400.0
 
 
+class SlidingMin:
+    """The smallest of the last ``window`` values appended, in O(1) per value (a monotonic
+    deque of (index, value): CAN frames arrive at 200 Hz, a ``min`` over the window each
+    time would be 200 comparisons per frame)."""
+
+    def __init__(self, window: int) -> None:
+        self.window = window
+        self._n = 0
+        self._candidates: deque[tuple[int, float]] = deque()
+
+    def __len__(self) -> int:
+        return min(self._n, self.window)
+
+    def append(self, value: float) -> None:
+        candidates = self._candidates
+        while candidates and candidates[-1][1] >= value:
+            candidates.pop()
+        candidates.append((self._n, value))
+        self._n += 1
+        if candidates[0][0] <= self._n - 1 - self.window:
+            candidates.popleft()
+
+    def extend(self, values: list[float]) -> None:
+        for value in values:
+            self.append(value)
+
+    def clear(self) -> None:
+        self._n = 0
+        self._candidates.clear()
+
+    def min(self) -> float:
+        """The smallest value in the window (there must be one)."""
+        return self._candidates[0][1]
+
+
 class OffsetTracker:
     """Sliding-minimum estimate of ``receive − source`` for one time source."""
 
@@ -27,7 +62,7 @@ class OffsetTracker:
         self.window = window
         self.jump_s = jump_s
         self.persist = persist
-        self._recent: deque[float] = deque(maxlen=window)
+        self._recent = SlidingMin(window)
         self._late: list[float] = []
         self.offset_s: float | None = None
         self.resets = 0
@@ -48,11 +83,11 @@ class OffsetTracker:
             self._recent.extend(self._late)
             self._late.clear()
             self.resets += 1
-            self.offset_s = min(self._recent)
+            self.offset_s = self._recent.min()
             return source_s + self.offset_s
         self._late.clear()
         self._recent.append(observed)
-        self.offset_s = min(self._recent)
+        self.offset_s = self._recent.min()
         return source_s + self.offset_s
 
     def _restart(self) -> None:
