@@ -73,7 +73,7 @@ def test_latency_steady_state_and_heap_run_on_short_replays() -> None:
     assert steady["daemon_cpu_percent"] > 0
     assert steady["heavy_modules"] == []
     assert len(steady["daemon_thread_cpu_percent"]) == 3
-    heap = bench_daemon.heap_growth(3.0)
+    heap = bench_daemon.heap_growth(3.0, settle_s=5.0)
     assert heap["daemon_heap_kib_at_start"] > 0 and heap["largest_growth"]
     service = bench_service.idle_service(idle_s=1.0)
     assert service["exit_code"] == 0 and service["heavy_libraries_mapped"] == []

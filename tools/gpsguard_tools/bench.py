@@ -71,6 +71,12 @@ class BenchPlan:
         return 15.0 if self.quick else 60.0
 
     @property
+    def steady_runs(self) -> int:
+        """How often the steady state is measured; the run with the median CPU is reported
+        (one 60 s run moves by ±0.3 % of a core from run to run on this 2-core VM)."""
+        return 1 if self.quick else 3
+
+    @property
     def train_epochs(self) -> tuple[int, int]:
         """(Table 1 epochs, naive-loop epochs timed)."""
         return (2, 1) if self.quick else (200, 3)
@@ -108,10 +114,13 @@ def _scaling(plan: BenchPlan, progress: Progress) -> dict[str, Any]:
 
 
 def _evaluate(plan: BenchPlan, progress: Progress) -> dict[str, Any]:
-    from gpsguard_tools.bench_offline import bench_evaluate
+    from gpsguard_tools.bench_offline import PAPER_PROTOCOL, bench_evaluate
 
     sessions, minutes, repeats = plan.evaluate_size
-    return bench_evaluate(sessions, minutes, repeats, progress)
+    # the headline is issue 2's protocol (the paper's attacks); every attack beside it
+    result = bench_evaluate(sessions, minutes, repeats, progress, attacks=PAPER_PROTOCOL)
+    result["every_attack"] = bench_evaluate(sessions, minutes, repeats, progress)
+    return result
 
 
 CONFIGURED_GPS_LATENCY_S = 0.02
@@ -131,13 +140,19 @@ def _latency(plan: BenchPlan, progress: Progress) -> dict[str, Any]:
 
 
 def _daemon(plan: BenchPlan, progress: Progress) -> dict[str, Any]:
-    from gpsguard_tools.bench_daemon import WARMUP_S, heap_growth, steady_state
+    from gpsguard_tools.bench_daemon import HEAP_SETTLE_S, WARMUP_S, heap_growth, steady_state
     from gpsguard_tools.bench_service import idle_service, import_baselines
 
-    progress(f"daemon: {plan.steady_seconds:g} s of 100 Hz CAN + 10 Hz GPS in real time "
-             f"(+{WARMUP_S:g} s warm-up)")
-    steady = steady_state(plan.steady_seconds)
-    progress(f"daemon: the same {plan.steady_seconds:g} s again under tracemalloc")
+    runs = []
+    for i in range(plan.steady_runs):
+        progress(f"daemon: {plan.steady_seconds:g} s of 100 Hz CAN + 10 Hz GPS in real time "
+                 f"(+{WARMUP_S:g} s warm-up), run {i + 1} of {plan.steady_runs}")
+        runs.append(steady_state(plan.steady_seconds))
+    runs.sort(key=lambda run: float(run["daemon_cpu_percent"]))
+    steady = dict(runs[len(runs) // 2])
+    steady["runs_daemon_cpu_percent"] = [run["daemon_cpu_percent"] for run in runs]
+    steady["runs_thread_cpu_percent"] = [run["daemon_thread_cpu_percent"] for run in runs]
+    progress(f"daemon: {plan.steady_seconds:g} s again under tracemalloc, from {HEAP_SETTLE_S:g} s on")
     heap = heap_growth(plan.steady_seconds)
     progress("daemon: gpsguard run as its own process, idle")
     service = idle_service()

@@ -45,9 +45,10 @@ from gpsguard_tools.bench_proc import memory_mb
 WARMUP_S = 5.0
 """Skipped at the start: the NMEA reader learns the sentence set, the clock trackers settle."""
 HEAVY = ("torch", "matplotlib")
-HEAP_SETTLE_S = 15.0
+HEAP_SETTLE_S = 75.0
 """Where the heap run starts: by then the freeze-frame buffer (10 s + 2 s lag in the demo's
-config) is full, so what still grows is growth."""
+config) and the consistency check's window of fixes (its longest horizon, 60 s) are full, so
+what still grows is growth."""
 
 
 @dataclass
@@ -279,7 +280,8 @@ def _steady_child(seconds: float, seed: int, out: Path) -> dict[str, Any]:
     }
 
 
-def _heap_child(seconds: float, seed: int, out: Path) -> dict[str, Any]:
+def _heap_child(seconds: float, seed: int, out: Path,
+                settle_s: float = HEAP_SETTLE_S) -> dict[str, Any]:
     """Growth of what the daemon's code allocated and still holds (tracemalloc).
 
     Allocations count by where they were made: a line of the ``gpsguard`` package. One frame
@@ -290,7 +292,7 @@ def _heap_child(seconds: float, seed: int, out: Path) -> dict[str, Any]:
     from gpsguard_tools.demo import run_scenario
     from gpsguard_tools.synth import synthesize_drive
 
-    drive = synthesize_drive(seed, (HEAP_SETTLE_S + seconds + 3.0) / 60.0)
+    drive = synthesize_drive(seed, (settle_s + seconds + 3.0) / 60.0)
     # frames.py left out: the harness builds the replayed frames and decodes the listener's
     # with the same codec, and the daemon keeps none of the frames it sends
     own = [tracemalloc.Filter(True, "*/gpsguard/*"),
@@ -298,7 +300,7 @@ def _heap_child(seconds: float, seed: int, out: Path) -> dict[str, Any]:
     snapshots: dict[str, tuple[float, Any, float]] = {}
 
     def sample(t_rel_s: float, data: bytes) -> bytes:
-        for name, at in (("start", HEAP_SETTLE_S), ("end", HEAP_SETTLE_S + seconds)):
+        for name, at in (("start", settle_s), ("end", settle_s + seconds)):
             if t_rel_s >= at and name not in snapshots:
                 snapshots[name] = (t_rel_s, tracemalloc.take_snapshot().filter_traces(own),
                                    memory_mb()["VmRSS"])
@@ -324,17 +326,20 @@ def _heap_child(seconds: float, seed: int, out: Path) -> dict[str, Any]:
             "rss_mb_at_start": rss0, "rss_mb_at_end": rss1}
 
 
-def _child(kind: str, value: float, seed: int, gps_latency_s: float) -> dict[str, Any]:
+def _child(kind: str, value: float, seed: int, gps_latency_s: float,
+           settle_s: float = HEAP_SETTLE_S) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix=f"gpsguard-bench-{kind}-") as tmp:
         if kind == "latency":
             return _latency_child(value, seed, Path(tmp), gps_latency_s)
-        run = {"steady": _steady_child, "heap": _heap_child}[kind]
-        return run(value, seed, Path(tmp))
+        if kind == "heap":
+            return _heap_child(value, seed, Path(tmp), settle_s)
+        return _steady_child(value, seed, Path(tmp))
 
 
-def _run_child(kind: str, value: float, seed: int, gps_latency_s: float = 0.0) -> dict[str, Any]:
+def _run_child(kind: str, value: float, seed: int, gps_latency_s: float = 0.0,
+               settle_s: float = HEAP_SETTLE_S) -> dict[str, Any]:
     command = [sys.executable, "-m", "gpsguard_tools.bench_daemon", kind, str(value), str(seed),
-               "--gps-latency-s", str(gps_latency_s)]
+               "--gps-latency-s", str(gps_latency_s), "--settle-s", str(settle_s)]
     done = subprocess.run(command, capture_output=True, text=True, timeout=3600)
     if done.returncode != 0:
         raise RuntimeError(f"bench child {kind} failed ({done.returncode}):\n{done.stderr[-3000:]}")
@@ -353,13 +358,15 @@ def steady_state(seconds: float, seed: int = 8) -> dict[str, Any]:
     return _run_child("steady", seconds, seed)
 
 
-def heap_growth(seconds: float, seed: int = 8) -> dict[str, Any]:
-    """How much the daemon's own live allocations grow over ``seconds`` of steady input."""
-    return _run_child("heap", seconds, seed)
+def heap_growth(seconds: float, seed: int = 8, settle_s: float = HEAP_SETTLE_S) -> dict[str, Any]:
+    """How much the daemon's own live allocations grow over ``seconds`` of steady input,
+    from ``settle_s`` into the replay on."""
+    return _run_child("heap", seconds, seed, settle_s=settle_s)
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Child entry: ``latency MINUTES SEED [--gps-latency-s S]``, ``steady|heap SECONDS SEED``;
+    """Child entry: ``latency MINUTES SEED [--gps-latency-s S]``, ``steady SECONDS SEED``,
+    ``heap SECONDS SEED [--settle-s S]``;
     the result as one line of JSON on stdout."""
     parser = argparse.ArgumentParser(prog="python -m gpsguard_tools.bench_daemon")
     parser.add_argument("kind", choices=("latency", "steady", "heap"))
@@ -367,8 +374,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("seed", type=int)
     parser.add_argument("--gps-latency-s", type=float, default=0.0,
                         help="latency: the daemon's gps.latency_s")
+    parser.add_argument("--settle-s", type=float, default=HEAP_SETTLE_S,
+                        help="heap: where the measured stretch starts (s into the replay)")
     args = parser.parse_args(argv)
-    result = _child(args.kind, args.value, args.seed, args.gps_latency_s)
+    result = _child(args.kind, args.value, args.seed, args.gps_latency_s, args.settle_s)
     result["child_peak_rss_mb"] = memory_mb()["VmHWM"]
     print(json.dumps(result))
     return 0

@@ -44,9 +44,15 @@ SESSION_MINUTES = 20.0
 Progress = Callable[[str], None]
 
 
+PAPER_PROTOCOL = ("turn-by-turn", "stop", "overshoot", "small-bias", "small-bias-scaled")
+"""Issue 2's protocol: the paper's four attacks (small-bias in both variants) + clean runs."""
+
+
 def bench_evaluate(sessions: int, minutes: float, repeats: int, progress: Progress,
-                   jobs: int | None = None) -> dict[str, Any]:
-    """``gpsguard evaluate`` on ``sessions`` hdd-like drives (seeds 0…), every attack."""
+                   jobs: int | None = None, attacks: tuple[str, ...] | None = None
+                   ) -> dict[str, Any]:
+    """``gpsguard evaluate`` on ``sessions`` hdd-like drives (seeds 0…); ``attacks`` (default
+    every attack) and the clean runs, every detector row."""
     jobs = jobs or default_jobs()
     with tempfile.TemporaryDirectory(prefix="gpsguard-bench-evaluate-") as tmp:
         session_dir, report_dir = Path(tmp) / "sessions", Path(tmp) / "report"
@@ -54,7 +60,10 @@ def bench_evaluate(sessions: int, minutes: float, repeats: int, progress: Progre
         synthesize_sessions(session_dir, sessions, minutes, "hdd-like", 0)
         argv = ["evaluate", str(session_dir), "--repeats", str(repeats), "--seed", "0",
                 "--jobs", str(jobs), "--report-dir", str(report_dir), "--quiet"]
-        progress(f"evaluate: gpsguard evaluate, {repeats} repeats, {jobs} jobs")
+        if attacks:
+            argv += ["--attacks", *attacks]
+        progress(f"evaluate: gpsguard evaluate, {repeats} repeats, {jobs} jobs, "
+                 f"{', '.join(attacks) if attacks else 'every attack'}")
         stderr_path = Path(tmp) / "stderr.txt"
         start = time.perf_counter()
         with open(stderr_path, "wb") as stderr:
@@ -71,7 +80,9 @@ def bench_evaluate(sessions: int, minutes: float, repeats: int, progress: Progre
         timing = json.loads((report_dir / "report.json").read_text())["timing"]
     return {
         "command": f"gpsguard evaluate SESSIONS --repeats {repeats} --seed 0 --jobs {jobs} "
-                   "--report-dir DIR --quiet",
+                   "--report-dir DIR --quiet"
+                   + (f" --attacks {' '.join(attacks)}" if attacks else ""),
+        "attacks": list(attacks) if attacks else "all",
         "sessions": sessions, "minutes": minutes, "repeats": repeats, "jobs": jobs,
         "wall_seconds": wall, "protocol_seconds": timing["evaluate_seconds"],
         "epochs": timing["epochs"], "epochs_per_second_per_core": timing["epochs_per_second_per_core"],

@@ -81,10 +81,15 @@ def _scaling(r: dict[str, Any]) -> list[str]:
 
 
 def _evaluate(r: dict[str, Any]) -> list[str]:
-    return [f"evaluate ({r['sessions']} × {r['minutes']:g} min, {r['repeats']} repeats, "
-            f"{r['jobs']} jobs): {r['wall_seconds']:.1f} s wall ({r['protocol_seconds']:.1f} s "
-            f"protocol), {r['epochs']:,} epochs, {r['epochs_per_second_per_core']:,.0f} "
-            f"epochs/s/core, peak RSS {r['peak_rss_mb']:.0f} MB"]
+    lines = []
+    for label, run in (("the paper's attacks", r), ("every attack", r.get("every_attack"))):
+        if run:
+            lines.append(f"evaluate, {label} ({run['sessions']} × {run['minutes']:g} min, "
+                         f"{run['repeats']} repeats, {run['jobs']} jobs): {run['wall_seconds']:.1f} s "
+                         f"wall ({run['protocol_seconds']:.1f} s protocol), {run['epochs']:,} epochs, "
+                         f"{run['epochs_per_second_per_core']:,.0f} epochs/s/core, peak RSS "
+                         f"{run['peak_rss_mb']:.0f} MB")
+    return lines
 
 
 def _ms(d: dict[str, Any]) -> str:
@@ -114,8 +119,12 @@ def _daemon(r: dict[str, Any]) -> list[str]:
     s, svc, b, h = r["steady"], r["service"], r["baselines"], r["heap"]
     threads = ", ".join(f"{name.split(' for ')[0]} {pct:.2f} %"
                         for name, pct in s["daemon_thread_cpu_percent"].items())
+    runs = s.get("runs_daemon_cpu_percent", [s["daemon_cpu_percent"]])
+    spread = (f"median of {len(runs)} runs: " + ", ".join(f"{pct:.2f}" for pct in runs) + " %; "
+              if len(runs) > 1 else "")
     return [f"daemon steady state ({s['seconds']:.0f} s): CPU {s['daemon_cpu_percent']:.2f} % of a "
-            f"core ({threads}); whole process with the replayer {s['process_cpu_percent']:.2f} %",
+            f"core ({spread}{threads}); whole process with the replayer "
+            f"{s['process_cpu_percent']:.2f} %",
             f"  RSS (daemon + replayer) {s['rss_mb_at_start']:.1f} → {s['rss_mb_at_end']:.1f} MB, "
             f"peak {s['peak_rss_mb']:.1f} MB, +{s['rss_growth_mb']:.1f} MB since the daemon started; "
             f"torch/matplotlib loaded: {s['heavy_modules'] or 'no'}",
