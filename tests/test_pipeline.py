@@ -83,3 +83,16 @@ def test_short_end_to_end_evaluate_writes_the_report(tmp_path: Path) -> None:
     assert report["clean"]["gpsguard"]["false_alarms"] == 0
     assert (out / "report.md").read_text().startswith("# Evaluation")
     assert (out / "roc.png").stat().st_size > 10_000
+
+
+def test_one_window_is_rotated_as_the_array_path_rotates_it() -> None:
+    rng = np.random.default_rng(5)
+    ref = OdometryReference(ReferenceConfig())
+    for _ in range(2000):
+        ref.heading_rad, ref.scale = rng.uniform(-np.pi, np.pi), rng.uniform(0.95, 1.05)
+        heading = rng.uniform(-0.5, 0.5, 1)
+        body = rng.uniform(-3.0, 3.0, (1, 2))
+        one = ref.predict_en(heading, body)
+        # the same window as the first of two, the second contributing nothing
+        two = ref.predict_en(np.array([heading[0], 0.0]), np.vstack([body, [[0.0, 0.0]]]))
+        assert one == pytest.approx(two, abs=1e-12)

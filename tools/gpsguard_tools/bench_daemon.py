@@ -131,7 +131,8 @@ def _percentiles_ms(seconds: list[float]) -> dict[str, float | int | None]:
             "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max())}
 
 
-def _latency_child(minutes: float, seed: int, out: Path, gps_latency_s: float) -> dict[str, Any]:
+def _latency_child(minutes: float, seed: int, out: Path, gps_latency_s: float,
+                   socketcan: str | None = None) -> dict[str, Any]:
     from gpsguard.frames import FrameCodec
     from gpsguard_tools.demo import demo_config_text, run_events
     from gpsguard_tools.replay import drive_events
@@ -153,12 +154,15 @@ def _latency_child(minutes: float, seed: int, out: Path, gps_latency_s: float) -
 
     def config_text(channel: str, port: str, folder: Path) -> str:
         text = demo_config_text(folder, channel, port)
+        if socketcan is not None:
+            text = text.replace('interface = "virtual"', 'interface = "socketcan"', 1)
         return text.replace("[gps]\n", f"[gps]\nlatency_s = {gps_latency_s!r}\n", 1)
 
     # demo.run_scenario, with the receiver's latency set in the daemon's config
     events = list(drive_events(drive, attacked_track(drive, specs, 10.0), FrameCodec()))
     with _instrumented(probe):
-        result = run_events(out, 1.0, config_text, events, specs, stamp, announce=False)
+        result = run_events(out, 1.0, config_text, events, specs, stamp, announce=False,
+                            socketcan=socketcan)
     start = result.start_s
     # after the last CAN frame an epoch can only time out waiting for it: the replay's end
     can_end_s = min(drive.speed_t_s[-1], drive.yaw_t_s[-1]) - start
@@ -173,6 +177,7 @@ def _latency_child(minutes: float, seed: int, out: Path, gps_latency_s: float) -
     clean = [k for k in keys if not probe.alarm.get(k)]
     return {
         "minutes": minutes, "seed": seed, "gps_latency_s": gps_latency_s,
+        "can_bus": f"socketcan {socketcan}" if socketcan else "python-can virtual",
         "attack": f"small-bias, onset {specs[0].onset_s - start:.1f} s" if specs else None,
         "epochs_written": len(probe.written), "verdicts": len(keys),
         "gps_period_ms": 1e3 * float(np.median(np.diff(sorted(probe.written.values())))),
@@ -327,10 +332,10 @@ def _heap_child(seconds: float, seed: int, out: Path,
 
 
 def _child(kind: str, value: float, seed: int, gps_latency_s: float,
-           settle_s: float = HEAP_SETTLE_S) -> dict[str, Any]:
+           settle_s: float = HEAP_SETTLE_S, socketcan: str | None = None) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix=f"gpsguard-bench-{kind}-") as tmp:
         if kind == "latency":
-            return _latency_child(value, seed, Path(tmp), gps_latency_s)
+            return _latency_child(value, seed, Path(tmp), gps_latency_s, socketcan)
         if kind == "heap":
             return _heap_child(value, seed, Path(tmp), settle_s)
         return _steady_child(value, seed, Path(tmp))
@@ -365,7 +370,8 @@ def heap_growth(seconds: float, seed: int = 8, settle_s: float = HEAP_SETTLE_S) 
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Child entry: ``latency MINUTES SEED [--gps-latency-s S]``, ``steady SECONDS SEED``,
+    """Child entry: ``latency MINUTES SEED [--gps-latency-s S] [--socketcan IFACE]``,
+    ``steady SECONDS SEED``,
     ``heap SECONDS SEED [--settle-s S]``;
     the result as one line of JSON on stdout."""
     parser = argparse.ArgumentParser(prog="python -m gpsguard_tools.bench_daemon")
@@ -376,8 +382,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="latency: the daemon's gps.latency_s")
     parser.add_argument("--settle-s", type=float, default=HEAP_SETTLE_S,
                         help="heap: where the measured stretch starts (s into the replay)")
+    parser.add_argument("--socketcan", metavar="IFACE", default=None,
+                        help="latency: replay over this SocketCAN interface (vcan0) instead of "
+                             "a python-can virtual bus")
     args = parser.parse_args(argv)
-    result = _child(args.kind, args.value, args.seed, args.gps_latency_s, args.settle_s)
+    result = _child(args.kind, args.value, args.seed, args.gps_latency_s, args.settle_s,
+                    args.socketcan)
     result["child_peak_rss_mb"] = memory_mb()["VmHWM"]
     print(json.dumps(result))
     return 0

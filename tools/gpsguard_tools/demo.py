@@ -267,11 +267,14 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: Iterabl
                nmea_filter: Callable[[float, bytes], bytes | None] | None = None,
                announce: bool = True,
                make_capture: Callable[[FrameCodec, ScaledClock], AlertCapture] = AlertCapture,
-               device_gone: Sequence[tuple[float, float]] = ()) -> ScenarioResult:
+               device_gone: Sequence[tuple[float, float]] = (),
+               socketcan: str | None = None) -> ScenarioResult:
     """Replay ``events`` (CAN frames and NMEA epochs, in time order; an iterator is consumed
     lazily) into an in-process daemon. ``make_capture`` builds the listener on the bus (the
     default ``AlertCapture`` keeps every frame). ``device_gone``: (from, to) drive seconds
-    during which the GPS device does not exist."""
+    during which the GPS device does not exist. ``socketcan``: a SocketCAN interface (vcan0)
+    to replay over instead of a private python-can ``virtual`` channel; ``config_text``
+    must then configure the daemon's bus as ``socketcan`` on it."""
     out = out.resolve()
     stream = iter(events)
     first = next(stream)
@@ -285,15 +288,19 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: Iterabl
 
     out.mkdir(parents=True, exist_ok=True)
     gps = PtyGps(out / "gps0")
-    channel = f"gpsguard-demo-{os.getpid()}-{threading.get_ident()}"
+    channel = socketcan or f"gpsguard-demo-{os.getpid()}-{threading.get_ident()}"
     config_path = out / "demo.toml"
     config_path.write_text(config_text(channel, str(gps.link), out))
     config = load_config(config_path)
     start_s = first.t_s
     clock = ScaledClock(start_s, speed)
     codec = FrameCodec(None, config.output.alert_id, config.output.status_id)
-    sender = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-    listener_bus = can.Bus(interface="virtual", channel=channel)
+    if socketcan is None:
+        sender = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        listener_bus = can.Bus(interface="virtual", channel=channel)
+    else:  # the kernel stamps each frame as it is received
+        sender = can.Bus(interface="socketcan", channel=channel)
+        listener_bus = can.Bus(interface="socketcan", channel=channel)
     capture = make_capture(codec, clock)
     notifier = can.Notifier(listener_bus, [capture])
     daemon_bus = can.Bus(can_filters=input_decoder(config).filters(), **config.can.bus_kwargs())
