@@ -53,7 +53,7 @@ table2-consumer: install
 		--calibration daemon/gpsguard/data/calibration-consumer.json \
 		--report-dir $(OUT)/table2-consumer/report
 
-# The performance figures of docs/benchmarks.md, measured in one run (about 15 minutes;
+# The performance figures of docs/benchmarks.md, measured in one run (about 21 minutes;
 # BENCH_ARGS=--quick for a quick look, BENCH_ARGS="--only core,latency" for some parts).
 bench: install
 	mkdir -p $(OUT)/bench
