@@ -309,7 +309,8 @@ def test_every_truncation_and_seeded_byte_flips_of_the_model_fail_cleanly_or_loa
 # --- calibration JSON ---------------------------------------------------------------------
 
 CALIBRATION_FIELDS = ("displacement_threshold_m", "speed_threshold_mps", "mu0_m", "sigma0_m", "n0",
-                      "epsilon_sigmas", "moving_speed_mps", "standstill_threshold_m")
+                      "epsilon_sigmas", "moving_speed_mps", "standstill_threshold_m",
+                      "standstill_motion_threshold_m")
 ODD_VALUES: list[Any] = [None, True, False, "1.0", "", [], {}, [1.0], -1, -1e-300, math.nan, math.inf,
                          -math.inf, 10**400, -(10**400), 2.5, 0]
 
@@ -351,7 +352,8 @@ def test_each_calibration_field_set_to_each_odd_value_is_refused_naming_it_or_ac
                 document["predictors"]["mlp"][field] = value
             path.write_text(json.dumps(document))  # NaN and inf as the JSON extensions Python reads
             tried += 1
-            has_default = field in ("epsilon_sigmas", "moving_speed_mps", "standstill_threshold_m")
+            has_default = field in ("epsilon_sigmas", "moving_speed_mps", "standstill_threshold_m",
+                                    "standstill_motion_threshold_m")
             if (value is MISSING and has_default) or (value is not MISSING and is_valid(field, value)):
                 load_calibration(path, model)
                 continue

@@ -131,7 +131,7 @@ def calibration_from_dict(section: dict[str, Any], where: str) -> Calibration:
         values[f.name] = value
     cal = Calibration(**values)
     for key in ("displacement_threshold_m", "speed_threshold_mps", "sigma0_m", "epsilon_sigmas",
-                "standstill_threshold_m"):
+                "standstill_threshold_m", "standstill_motion_threshold_m"):
         if not getattr(cal, key) > 0:
             raise CalibrationFileError(f"{where}.{key}: must be positive")
     for key in ("mu0_m", "moving_speed_mps"):

@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "train": ("gpsguard_tools.commands.train", "train the displacement MLP (needs torch)"),
     "calibrate": ("gpsguard_tools.commands.calibrate", "thresholds and adaptive state from clean drives"),
     "evaluate": ("gpsguard_tools.commands.evaluate", "the paper's Table 2 protocol with baselines"),
+    "ramp-bound": ("gpsguard_tools.commands.ramp_bound", "how early any detector could flag a ramped attack"),
     "defaults": ("gpsguard_tools.commands.defaults", "regenerate the bundled model and calibration"),
     "fixture": ("gpsguard_tools.commands.fixture", "derive the real-capture test fixture from comma2k19"),
     "bench": ("gpsguard_tools.commands.bench", "measure throughput, latency, CPU, memory and training time"),

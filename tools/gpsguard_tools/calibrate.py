@@ -47,6 +47,8 @@ class CleanErrors:
     """GPS displacement components (east and north) of standstill epochs."""
     standstill_offset_m: NDArray[np.float64]
     """Drift of the fixes from the standstill anchor, over standing epochs past settling."""
+    standstill_motion_m: NDArray[np.float64]
+    """Motion of the fixes over the standstill motion window, where it was judged."""
     consistency: ConsistencySamples
 
 
@@ -58,6 +60,7 @@ def clean_errors(drive: PreparedDrive, predictor: Predictor) -> CleanErrors:
     speed: list[float] = []
     still: list[float] = []
     offsets: list[float] = []
+    moved: list[float] = []
     horizon: list[tuple[float, float, float, float]] = []
     judged: list[tuple[float, float, float, float, float]] = []
     for _, motion, verdict in monitor_verdicts(monitor, drive, predict_bodies(drive, predictor),
@@ -73,12 +76,14 @@ def clean_errors(drive: PreparedDrive, predictor: Predictor) -> CleanErrors:
             still.extend(verdict.gps_en)
             if verdict.standstill_offset_m > 0.0:
                 offsets.append(verdict.standstill_offset_m)
+            if verdict.standstill_motion_m > 0.0:
+                moved.append(verdict.standstill_motion_m)
     h = np.asarray(horizon, dtype=float).reshape(-1, 4)
     j = np.asarray(judged, dtype=float).reshape(-1, 5)
     samples = ConsistencySamples(drive.name, h[:, 0], h[:, 1], h[:, 2], h[:, 3], j[:, 0],
                                  j[:, 1:3], j[:, 3:5])
     return CleanErrors(drive.name, np.asarray(disp), np.asarray(speed), np.asarray(still),
-                       np.asarray(offsets), samples)
+                       np.asarray(offsets), np.asarray(moved), samples)
 
 
 def loso_margin(per_session_max: Sequence[float]) -> float:
@@ -102,6 +107,8 @@ def calibrate(errors: Sequence[CleanErrors], predictor: Predictor) -> dict[str, 
     still_max = [float(e.standstill_offset_m.max()) for e in errors if e.standstill_offset_m.size]
     margin_d, margin_s = loso_margin(disp_max), loso_margin(speed_max)
     margin_still = loso_margin(still_max)
+    moved_max = [float(e.standstill_motion_m.max()) for e in errors if e.standstill_motion_m.size]
+    margin_moved = loso_margin(moved_max)
     dbscan = AdaptiveDbscan(0.0, 0.0, 0, EPSILON_SIGMAS)
     for x in disp:
         dbscan.learn(float(x))
@@ -110,7 +117,8 @@ def calibrate(errors: Sequence[CleanErrors], predictor: Predictor) -> dict[str, 
         displacement_threshold_m=margin_d * max(disp_max),
         speed_threshold_mps=margin_s * max(speed_max),
         mu0_m=mu, sigma0_m=sigma, n0=n, epsilon_sigmas=EPSILON_SIGMAS,
-        standstill_threshold_m=margin_still * max(still_max) if still_max else math.inf)
+        standstill_threshold_m=margin_still * max(still_max) if still_max else math.inf,
+        standstill_motion_threshold_m=margin_moved * max(moved_max) if moved_max else math.inf)
     return {
         **{k: v for k, v in cal.__dict__.items() if math.isfinite(v)},
         "predictor_identity": getattr(predictor, "identity", predictor.name),
@@ -120,6 +128,8 @@ def calibrate(errors: Sequence[CleanErrors], predictor: Predictor) -> dict[str, 
         "margin_speed": margin_s,
         "max_standstill_offset_m": max(still_max) if still_max else None,
         "margin_standstill": margin_still,
+        "max_standstill_motion_m": max(moved_max) if moved_max else None,
+        "margin_standstill_motion": margin_moved,
         "per_session_max_displacement_m": dict(zip([e.session for e in errors], disp_max,
                                                    strict=True)),
         "p99_displacement_error_m": float(np.percentile(disp, 99)),

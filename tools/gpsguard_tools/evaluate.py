@@ -92,7 +92,8 @@ class Rows:
         self.cal_dr = load_calibration(setup.calibration_path, self.dr)
         self.consistency_mlp = load_consistency(setup.calibration_path, self.mlp)
         # the method as published has no standstill check
-        self.cal_paper = replace(self.cal_mlp, standstill_threshold_m=math.inf)
+        self.cal_paper = replace(self.cal_mlp, standstill_threshold_m=math.inf,
+                                 standstill_motion_threshold_m=math.inf)
         self.gps_noise_m = float(load_calibration_document(setup.calibration_path)
                                  .get("gps_noise_m", 0.05))
 

@@ -46,6 +46,9 @@ class Calibration:
     standstill_threshold_m: float = math.inf
     """Largest drift of the GPS from where a standing car stopped (inf: check off, as in
     the paper). See ``Monitor``: while the speedometer reads 0 the car cannot move."""
+    standstill_motion_threshold_m: float = math.inf
+    """Largest distance a standing car's fixes move over ``MonitorConfig``'s motion window
+    (inf: check off). A speedometer at 0 allows only a crawl below its zero cut-off."""
 
 
 class AdaptiveDbscan:
@@ -105,6 +108,8 @@ class Errors:
     predicted_en: tuple[float, float]
     standstill_offset_m: float = 0.0
     """Distance of the fix from the standstill anchor (0 when the car is not standing)."""
+    standstill_motion_m: float = 0.0
+    """Distance the standing car's fixes moved over the motion window (0 when not judged)."""
 
 
 @dataclass(frozen=True)
@@ -150,7 +155,8 @@ class Detector:
         dev = self.dbscan.deviation(e.displacement_m)
         motion_score = max(e.displacement_m / cal.displacement_threshold_m,
                            e.speed_mps / cal.speed_threshold_mps)
-        static_score = max(motion_score, e.standstill_offset_m / cal.standstill_threshold_m)
+        static_score = max(motion_score, e.standstill_offset_m / cal.standstill_threshold_m,
+                           e.standstill_motion_m / cal.standstill_motion_threshold_m)
         adaptive_score = dev / eps if self.adaptive and eps > 0 else 0.0
         score = max(static_score, adaptive_score)
         by_motion = max(motion_score, adaptive_score) > 1.0
@@ -165,7 +171,9 @@ class Detector:
 
     def _classify(self, e: Errors, motion_score: float) -> AttackType:
         moving = self.calibration.moving_speed_mps
-        if e.standstill_offset_m > self.calibration.standstill_threshold_m:
+        cal = self.calibration
+        if (e.standstill_offset_m > cal.standstill_threshold_m
+                or e.standstill_motion_m > cal.standstill_motion_threshold_m):
             return AttackType.STOP
         if e.gps_speed_mps < moving <= e.sensor_speed_mps:
             return AttackType.OVERSHOOT

@@ -19,6 +19,7 @@ keeps the per-epoch judgement (``attack``, the paper's sense) apart from the ala
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -30,7 +31,7 @@ from gpsguard.core.consistency import (
     ConsistencyConfig,
     ConsistencyResult,
 )
-from gpsguard.core.detector import AttackType, Decision, Detector, Errors
+from gpsguard.core.detector import JUMP_SCORE, AttackType, Decision, Detector, Errors
 from gpsguard.core.motion import EpochMotion
 from gpsguard.core.reference import OdometryReference
 
@@ -64,6 +65,8 @@ class Verdict:
     predicted_en: tuple[float, float]
     heading_known: bool
     standstill_offset_m: float = 0.0
+    standstill_motion_m: float = 0.0
+    """Distance the standing car's fixes moved over the motion window (0: not judged)."""
     latched: AttackType = AttackType.NONE
     """The latched alarm's type (NONE when no alarm is latched, or latching is off)."""
     consistency_score: float = 0.0
@@ -103,6 +106,10 @@ class MonitorConfig:
     clear_score: float = 0.5
     standstill_settle_epochs: int = 5
     """Fixes averaged into the standstill anchor once the speedometer reads 0."""
+    standstill_motion_window_s: float = 0.5
+    """Standstill motion check: the mean of the newest ``standstill_motion_fixes`` fixes
+    against the mean of as many fixes this much earlier (needs a fix every 0.1 s)."""
+    standstill_motion_fixes: int = 3
     consistency: ConsistencyConfig | None = None
     """Multi-horizon consistency and alarm latching; None = off (per-epoch checks only)."""
 
@@ -144,6 +151,7 @@ class Monitor:
         self._last_fix: GpsFix | None = None
         self._latched = AttackType.NONE
         self._calm_epochs = 0
+        self._last_step = False
         self._still = _Standstill()
         self._pending_en = [0.0, 0.0]
         self._pending_distance_m = 0.0
@@ -171,9 +179,13 @@ class Monitor:
         settle = self.config.standstill_settle_epochs
         # an anchor is only formed from fixes while no alarm is active
         anchor_ok = self._latched is AttackType.NONE or self._still.n >= settle
-        still_offset = (self._still.offset(fix, settle)
-                        if motion.stationary and anchor_ok else 0.0)
-        verdict = self._judge(fix, still_offset) if self._last_fix is not None else None
+        still_offset, still_motion = 0.0, 0.0
+        if motion.stationary and anchor_ok:
+            still_offset = self._still.offset(fix, settle)
+            still_motion = self._still.motion(fix, self.config.standstill_motion_window_s,
+                                              self.config.standstill_motion_fixes)
+        verdict = (self._judge(fix, still_offset, still_motion) if self._last_fix is not None
+                   else None)
         self._last_fix = fix
         self._reset_pending()
         return verdict
@@ -216,7 +228,7 @@ class Monitor:
                                  motion.heading_change_rad, motion.duration_s,
                                  motion.stationary, pred)
 
-    def _judge(self, fix: GpsFix, still_offset_m: float) -> Verdict:
+    def _judge(self, fix: GpsFix, still_offset_m: float, still_motion_m: float) -> Verdict:
         assert self._last_fix is not None
         dt = self._pending_s
         gps = (fix.east_m - self._last_fix.east_m, fix.north_m - self._last_fix.north_m)
@@ -229,7 +241,7 @@ class Monitor:
             # no absolute heading yet: only the lengths can be compared
             disp_err = abs(math.hypot(*gps) - self.reference.scale * self._pending_distance_m)
         errors = Errors(disp_err, abs(gps_speed - sensor_speed), gps_speed, sensor_speed,
-                        gps, pred, still_offset_m)
+                        gps, pred, still_offset_m, still_motion_m)
         held = self._latched is not AttackType.NONE
         decision = self.detector.decide(errors, learn=not held)
         attack = self._hold(decision)
@@ -301,11 +313,16 @@ class Monitor:
                                                     AttackType.SMALL_BIAS):
                 self._latched = decision.attack
             self._calm_epochs = 0
+            self._last_step = decision.score >= JUMP_SCORE
             return self._latched
         if self._latched is AttackType.NONE:
             return AttackType.NONE
-        self._calm_epochs = self._calm_epochs + 1 if decision.score < self.config.clear_score else 0
-        if self._calm_epochs >= self.config.hold_clear_epochs:
+        calm = decision.score < self.config.clear_score
+        self._calm_epochs = self._calm_epochs + 1 if calm else 0
+        # the hold bridges a smooth attack's small errors; a calm fix right after a step
+        # (the spoofer letting go: the GPS snapped back to the truth) has nothing to bridge
+        stepped_back = calm and self._calm_epochs == 1 and self._last_step
+        if self._calm_epochs >= self.config.hold_clear_epochs or stepped_back:
             self._latched = AttackType.NONE
             return AttackType.NONE
         return self._latched
@@ -328,12 +345,17 @@ class _Standstill:
 
     A car whose speedometer reads 0 cannot drive off, so every later fix of the standstill
     must stay near that anchor; the mean of several fixes keeps the anchor's own noise low.
+    The anchor must allow for the crawl at both ends of a standstill (the wheel-speed
+    sensors read 0 below about 1 km/h), which a slow drive-off takes seconds to exceed; the
+    motion check (``motion``) compares fixes only ``window`` apart, so it allows the crawl's
+    speed, not its whole distance.
     """
 
     def __init__(self) -> None:
         self.n = 0
         self.east_sum = 0.0
         self.north_sum = 0.0
+        self.recent: deque[GpsFix] = deque()
 
     def offset(self, fix: GpsFix, settle: int) -> float:
         if self.n < settle:
@@ -342,6 +364,29 @@ class _Standstill:
             self.north_sum += fix.north_m
             return 0.0
         return math.hypot(fix.east_m - self.east_sum / self.n, fix.north_m - self.north_sum / self.n)
+
+    def motion(self, fix: GpsFix, window_s: float, fixes: int) -> float:
+        """Distance (m) from the mean of the ``fixes`` fixes ``window_s`` before this one to
+        the mean of the newest ``fixes``; 0 until there are enough consecutive 0.1 s fixes."""
+        if self.recent and fix.t_s - self.recent[-1].t_s > MOTION_MAX_STEP_S:
+            self.recent.clear()  # a fix went missing (or a slower receiver): start again
+        self.recent.append(fix)
+        lag = round(window_s / MOTION_STEP_S)
+        if len(self.recent) > lag + fixes:
+            self.recent.popleft()
+        if len(self.recent) < lag + fixes:
+            return 0.0
+        newest = list(self.recent)[-fixes:]
+        earlier = list(self.recent)[:fixes]
+        east = sum(f.east_m for f in newest) - sum(f.east_m for f in earlier)
+        north = sum(f.north_m for f in newest) - sum(f.north_m for f in earlier)
+        return math.hypot(east, north) / fixes
+
+
+MOTION_STEP_S = 0.1
+"""The standstill motion check works on a fix per 0.1 s epoch ..."""
+MOTION_MAX_STEP_S = 0.15
+"""... and restarts when two fixes are further apart than this."""
 
 
 TURN_MIN_DEG = 5.0
@@ -384,4 +429,5 @@ def _verdict(t_s: float, attack: AttackType, score: float, d: Decision, e: Error
                    epsilon_m=d.epsilon_m, deviation_m=d.deviation_m, static=d.static,
                    gps_speed_mps=e.gps_speed_mps, sensor_speed_mps=e.sensor_speed_mps,
                    gps_en=e.gps_en, predicted_en=e.predicted_en, heading_known=heading_known,
-                   standstill_offset_m=e.standstill_offset_m)
+                   standstill_offset_m=e.standstill_offset_m,
+                   standstill_motion_m=e.standstill_motion_m)

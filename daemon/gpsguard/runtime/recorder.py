@@ -87,7 +87,8 @@ class FaultRecorder:
             "speed_error_mps": verdict.speed_error_mps, "epsilon_m": verdict.epsilon_m,
             "thresholds": {"displacement_m": cal.displacement_threshold_m,
                            "speed_mps": cal.speed_threshold_mps,
-                           "standstill_m": cal.standstill_threshold_m},
+                           "standstill_m": cal.standstill_threshold_m,
+                           "standstill_motion_m": cal.standstill_motion_threshold_m},
             "adaptive": {"n": n, "mu_m": mu, "sigma_m": sigma},
             "gps_fix": None if gps is None else {
                 "utc_time_s": gps.utc_time_s, "lat_deg": gps.lat_deg, "lon_deg": gps.lon_deg,
