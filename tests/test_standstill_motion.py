@@ -23,7 +23,7 @@ def epoch(front_end: MotionFrontEnd, speed_mps: float) -> EpochMotion:
 
 
 def run(monitor: Monitor, speeds_mps: list[float], east_m: list[float],
-        every: int = 1) -> list[Verdict | None]:
+        every: int = 1, north: list[float] | None = None) -> list[Verdict | None]:
     """Feed epochs with the given speedometer speeds and GPS east positions (a fix every
     ``every`` epochs), with a seeded 1.5 cm GPS noise on both axes."""
     rng = np.random.default_rng(7)
@@ -33,7 +33,8 @@ def run(monitor: Monitor, speeds_mps: list[float], east_m: list[float],
     for k, (v, e) in enumerate(zip(speeds_mps, east_m, strict=True)):
         motion = epoch(front_end, v)
         noise = rng.normal(0.0, 0.015, 2)
-        fix = (GpsFix((k + 1) * EPOCH_S, e + noise[0], noise[1]) if k % every == 0 else None)
+        n = north[k] if north is not None else 0.0
+        fix = GpsFix((k + 1) * EPOCH_S, e + noise[0], n + noise[1]) if k % every == 0 else None
         out.append(monitor.update(motion, dr.predict_body(motion.features), fix))
     return out
 
@@ -68,6 +69,11 @@ def test_a_slow_fake_drive_off_is_flagged_before_it_leaves_the_anchor_radius() -
     assert first.attack is AttackType.STOP
     assert first.standstill_motion_m > CAL.standstill_motion_threshold_m
     assert first.standstill_offset_m < CAL.standstill_threshold_m
+    # once the displacement checks join in (no jump: a smooth ramp) the anchor is kept,
+    # and the alarm does not flicker off until the end
+    later = [v for v in verdicts if v is not None and v.t_s >= flagged]
+    assert all(v.anomalous for v in later)
+    assert max(v.displacement_error_m for v in later) > CAL.displacement_threshold_m
 
 
 def test_a_crawl_below_the_speedometer_cut_off_raises_nothing() -> None:
@@ -107,3 +113,39 @@ def test_after_a_smooth_disagreement_the_hold_still_bridges_three_calm_epochs() 
     verdicts = run(Monitor(Detector(CAL), config=GPSGUARD_EPOCH), [10.0] * 60, east)
     flagged = [k for k, v in enumerate(verdicts) if v is not None and v.anomalous]
     assert flagged == list(range(40, 47))
+
+
+def test_a_turn_held_while_the_car_crawls_too_slowly_to_show_it_stays_flagged() -> None:
+    # 10 m/s east; from epoch 40 the GPS track turns 60° away; from epoch 45 the car brakes
+    # at 3 m/s² to a 0.5 m/s crawl (5 cm per epoch: the 60° turn is then 5 cm off, under
+    # every threshold, and would have cleared the old hold after 3 epochs)
+    turn = math.radians(60.0)
+    speeds = [10.0] * 45 + [max(0.5, 10.0 - 0.3 * (k + 1)) for k in range(45)]
+    east, north, e, n = [], [], 0.0, 0.0
+    for k, v in enumerate(speeds):
+        step = v * EPOCH_S
+        e += step * (math.cos(turn) if k >= 40 else 1.0)
+        n += step * (math.sin(turn) if k >= 40 else 0.0)
+        east.append(e)
+        north.append(n)
+    verdicts = run(Monitor(Detector(CAL), config=GPSGUARD_EPOCH), speeds, east, north=north)
+    flagged = [k for k, v in enumerate(verdicts) if v is not None and v.anomalous]
+    assert flagged == list(range(40, 90))
+    crawl = [v for v in verdicts[80:] if v is not None]
+    assert crawl and all(v.displacement_error_m < 0.1 for v in crawl)
+
+
+def test_a_displacement_check_firing_without_a_jump_keeps_the_standstill_anchor() -> None:
+    # a standing car whose GPS moves off at 1.5 m/s: 15 cm per epoch, around the adaptive
+    # check's limit, which the noise crosses now and then; no jump (a car can do 0 → 1.5 m/s
+    # in 0.1 s no more than its GPS can), so anchor and motion window stay and every epoch
+    # from the first flag on is flagged
+    east = [0.0] * 50 + [0.15 * (k + 1) for k in range(40)]
+    verdicts = run(Monitor(Detector(CAL), config=GPSGUARD_EPOCH), [0.0] * 90, east)
+    flagged = [k for k, v in enumerate(verdicts) if v is not None and v.anomalous]
+    assert flagged == list(range(flagged[0], 90)) and flagged[0] <= 56
+    moved = [k for k, v in enumerate(verdicts)
+             if v is not None and max(v.deviation_m / v.epsilon_m,
+                                      v.displacement_error_m / CAL.displacement_threshold_m) > 1]
+    assert moved and all(verdicts[k + 1].standstill_offset_m > 0.0  # type: ignore[union-attr]
+                         for k in moved if k + 1 < 90)

@@ -151,7 +151,8 @@ class Monitor:
         self._last_fix: GpsFix | None = None
         self._latched = AttackType.NONE
         self._calm_epochs = 0
-        self._last_step = False
+        self._last_gps: tuple[float, tuple[float, float]] | None = None
+        """(fix time, GPS displacement ending there) of the last compared fix."""
         self._still = _Standstill()
         self._pending_en = [0.0, 0.0]
         self._pending_distance_m = 0.0
@@ -244,9 +245,16 @@ class Monitor:
                         gps, pred, still_offset_m, still_motion_m)
         held = self._latched is not AttackType.NONE
         decision = self.detector.decide(errors, learn=not held)
-        attack = self._hold(decision)
-        if decision.by_motion:
-            # the fixes jumped: where this standstill is can only be learnt afresh
+        stepped = self._stepped(gps)
+        self._last_gps = (fix.t_s, gps)
+        # a moving car that covers less than half the threshold in an epoch cannot show it
+        # however far its GPS track turns away: such a calm epoch says nothing
+        blind = (sensor_speed > 0.0 and 2.0 * math.hypot(*pred)
+                 < self.detector.calibration.displacement_threshold_m)
+        attack = self._hold(decision, stepped, blind)
+        if decision.by_motion and stepped:
+            # the fixes jumped: where this standstill is can only be learnt afresh (a fake
+            # drive-off that ramps smoothly past a check keeps its anchor: no jump)
             self._still = _Standstill()
         if attack is AttackType.NONE and decision.score < self.config.trust_score:
             self.reference.learn(gps, pred, dt)
@@ -304,7 +312,17 @@ class Monitor:
                                 self.config.max_gap_s)
         return _with_consistency(verdict, self._alarm, result, cleared or self.take_clear_reason())
 
-    def _hold(self, decision: Decision) -> AttackType:
+    def _stepped(self, gps: tuple[float, float]) -> bool:
+        """The GPS displacement jumped from the previous fix's: no car accelerates like
+        that (a receiver re-locking, a spoofer letting go, multipath)."""
+        assert self._last_fix is not None
+        if self._last_gps is None or self._last_gps[0] != self._last_fix.t_s:
+            return False
+        prev = self._last_gps[1]
+        return (math.hypot(gps[0] - prev[0], gps[1] - prev[1])
+                > JUMP_SCORE * self.detector.calibration.displacement_threshold_m)
+
+    def _hold(self, decision: Decision, stepped: bool, blind: bool = False) -> AttackType:
         """The alarm-hold state machine; returns the attack type to report."""
         if self.config.hold_clear_epochs <= 0:
             return decision.attack
@@ -313,16 +331,16 @@ class Monitor:
                                                     AttackType.SMALL_BIAS):
                 self._latched = decision.attack
             self._calm_epochs = 0
-            self._last_step = decision.score >= JUMP_SCORE
             return self._latched
         if self._latched is AttackType.NONE:
             return AttackType.NONE
         calm = decision.score < self.config.clear_score
+        if calm and blind and not stepped:
+            return self._latched
         self._calm_epochs = self._calm_epochs + 1 if calm else 0
-        # the hold bridges a smooth attack's small errors; a calm fix right after a step
-        # (the spoofer letting go: the GPS snapped back to the truth) has nothing to bridge
-        stepped_back = calm and self._calm_epochs == 1 and self._last_step
-        if self._calm_epochs >= self.config.hold_clear_epochs or stepped_back:
+        # the hold bridges a smooth attack's small errors; a calm fix that the GPS stepped
+        # into (the spoofer letting go, the receiver back on the truth) has nothing to bridge
+        if self._calm_epochs >= self.config.hold_clear_epochs or (calm and stepped):
             self._latched = AttackType.NONE
             return AttackType.NONE
         return self._latched
