@@ -135,11 +135,11 @@ def test_a_turn_held_while_the_car_crawls_too_slowly_to_show_it_stays_flagged() 
     assert crawl and all(v.displacement_error_m < 0.1 for v in crawl)
 
 
-def test_a_displacement_check_firing_without_a_jump_keeps_the_standstill_anchor() -> None:
+def test_a_displacement_check_firing_without_a_jump_keeps_the_motion_window() -> None:
     # a standing car whose GPS moves off at 1.5 m/s: 15 cm per epoch, around the adaptive
-    # check's limit, which the noise crosses now and then; no jump (a car can do 0 → 1.5 m/s
-    # in 0.1 s no more than its GPS can), so anchor and motion window stay and every epoch
-    # from the first flag on is flagged
+    # check's limit, which the noise crosses now and then. Each crossing makes the anchor
+    # settle again, but there was no jump (a car can do 0 → 1.5 m/s in 0.1 s no more than
+    # its GPS can), so the motion window stays and every epoch from the first flag is flagged
     east = [0.0] * 50 + [0.15 * (k + 1) for k in range(40)]
     verdicts = run(Monitor(Detector(CAL), config=GPSGUARD_EPOCH), [0.0] * 90, east)
     flagged = [k for k, v in enumerate(verdicts) if v is not None and v.anomalous]
@@ -147,5 +147,16 @@ def test_a_displacement_check_firing_without_a_jump_keeps_the_standstill_anchor(
     moved = [k for k, v in enumerate(verdicts)
              if v is not None and max(v.deviation_m / v.epsilon_m,
                                       v.displacement_error_m / CAL.displacement_threshold_m) > 1]
-    assert moved and all(verdicts[k + 1].standstill_offset_m > 0.0  # type: ignore[union-attr]
+    assert moved and all(verdicts[k + 1].standstill_motion_m > 0.0  # type: ignore[union-attr]
                          for k in moved if k + 1 < 90)
+
+
+def test_a_held_offset_at_a_standstill_is_flagged_only_while_it_moves() -> None:
+    # the GPS of a standing car steps 0.25 m per epoch for 2 s (5 m, a biased ramp under
+    # 3 x the threshold per step), then holds the offset: the displacements are right again,
+    # and the flags stop within the motion window (0.5 s + 3 fixes) instead of lasting as
+    # long as the standstill
+    east = [0.0] * 50 + [0.25 * min(k + 1, 20) for k in range(60)]
+    verdicts = run(Monitor(Detector(CAL), config=GPSGUARD_EPOCH), [0.0] * 110, east)
+    flagged = [k for k, v in enumerate(verdicts) if v is not None and v.anomalous]
+    assert flagged[0] <= 51 and max(flagged) <= 69 + 8

@@ -110,6 +110,10 @@ class MonitorConfig:
     """Standstill motion check: the mean of the newest ``standstill_motion_fixes`` fixes
     against the mean of as many fixes this much earlier (needs a fix every 0.1 s)."""
     standstill_motion_fixes: int = 3
+    crawl_mps: float = 2.0
+    """Below this speed (and under half the displacement threshold per epoch) a calm epoch
+    does not count towards clearing the hold: it could not show the disagreement. Bounded
+    so that with coarse thresholds (metres, a consumer receiver) a hold still clears."""
     consistency: ConsistencyConfig | None = None
     """Multi-horizon consistency and alarm latching; None = off (per-epoch checks only)."""
 
@@ -181,8 +185,11 @@ class Monitor:
         # an anchor is only formed from fixes while no alarm is active
         anchor_ok = self._latched is AttackType.NONE or self._still.n >= settle
         still_offset, still_motion = 0.0, 0.0
-        if motion.stationary and anchor_ok:
-            still_offset = self._still.offset(fix, settle)
+        if motion.stationary:
+            if anchor_ok:
+                still_offset = self._still.offset(fix, settle)
+            # relative over 0.5 s, so spoofed fixes may fill its window: a held offset shows
+            # no motion, a fake drive-off goes on showing it
             still_motion = self._still.motion(fix, self.config.standstill_motion_window_s,
                                               self.config.standstill_motion_fixes)
         verdict = (self._judge(fix, still_offset, still_motion) if self._last_fix is not None
@@ -247,15 +254,19 @@ class Monitor:
         decision = self.detector.decide(errors, learn=not held)
         stepped = self._stepped(gps)
         self._last_gps = (fix.t_s, gps)
-        # a moving car that covers less than half the threshold in an epoch cannot show it
-        # however far its GPS track turns away: such a calm epoch says nothing
-        blind = (sensor_speed > 0.0 and 2.0 * math.hypot(*pred)
+        # a crawling car that covers less than half the threshold in an epoch cannot show
+        # it however far its GPS track turns away: such a calm epoch says nothing
+        blind = (0.0 < sensor_speed < self.config.crawl_mps and 2.0 * math.hypot(*pred)
                  < self.detector.calibration.displacement_threshold_m)
         attack = self._hold(decision, stepped, blind)
-        if decision.by_motion and stepped:
-            # the fixes jumped: where this standstill is can only be learnt afresh (a fake
-            # drive-off that ramps smoothly past a check keeps its anchor: no jump)
+        if stepped:
+            # the fixes jumped: a window across the jump measures the jump, not a crawl
             self._still = _Standstill()
+        elif decision.by_motion:
+            # the fixes moved: where this standstill is can only be learnt afresh, but the
+            # motion window stays (a fake drive-off ramping past a check keeps its alarm,
+            # instead of flickering off while a new anchor settles)
+            self._still = self._still.without_anchor()
         if attack is AttackType.NONE and decision.score < self.config.trust_score:
             self.reference.learn(gps, pred, dt)
         score = decision.score if attack is decision.attack else max(decision.score, 1.0)
@@ -382,6 +393,12 @@ class _Standstill:
             self.north_sum += fix.north_m
             return 0.0
         return math.hypot(fix.east_m - self.east_sum / self.n, fix.north_m - self.north_sum / self.n)
+
+    def without_anchor(self) -> _Standstill:
+        """A standstill that keeps the recent fixes but forms its anchor again."""
+        fresh = _Standstill()
+        fresh.recent = self.recent
+        return fresh
 
     def motion(self, fix: GpsFix, window_s: float, fixes: int) -> float:
         """Distance (m) from the mean of the ``fixes`` fixes ``window_s`` before this one to
