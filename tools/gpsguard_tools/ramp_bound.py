@@ -9,8 +9,8 @@ no false positive. Two lower bounds on the delay, the later of which applies:
 - **noise** (every ramp): an oracle that knows the true track, the onset and the ramp's
   shape exactly is left with the GPS noise alone (white, σ per axis, the epoch fixes'
   own, measured from standstill displacements). Its best test of "this ramp has begun" is
-  the matched filter: with the offsets o_k of the epochs since the onset,
-  √(Σ|o_k|²)/σ is N(0, 1) on clean data, so it may flag once that reaches
+  the matched filter on the offsets o_k of the epochs since the onset: N(0, 1) on clean
+  data, N(√(Σ|o_k|²)/σ, 1) under the ramp. It may flag once √(Σ|o_k|²)/σ reaches
   z = Φ⁻¹(1 − 1/N), N the epochs in an hour (one test per epoch, ≤ 1 false alarm per hour;
   at that point it detects half the time).
 - **crawl** (stop): wheel-speed sensors read 0 below a cut-off, so a standing car's
