@@ -24,6 +24,14 @@ from gpsguard.core.monitor import GPSGUARD, Monitor, MonitorConfig
 from gpsguard.core.predictor import DeadReckoningPredictor, MlpPredictor, ModelFileError, Predictor
 
 CALIBRATION_FORMAT = "gpsguard-calibration-1"
+BUNDLED_PROFILES: dict[str, tuple[str, str]] = {
+    "hdd-like": ("model.npz", "calibration.json"),
+    "consumer": ("model-consumer.npz", "calibration-consumer.json"),
+}
+"""Receiver profile → its bundled (model, calibration): ``hdd-like`` for a 100 Hz RTK/DGPS
+logger with cm-level noise, ``consumer`` for a 10 Hz receiver with metre-level wandering
+error and multipath (docs/synthetic-drives.md; ``gpsguard defaults`` makes both)."""
+DEFAULT_PROFILE = "hdd-like"
 MAX_N0 = 2**53
 """The adaptive detector's starting count must stay exact as a float (Welford's update)."""
 
@@ -35,6 +43,15 @@ class CalibrationFileError(ValueError):
 def bundled_path(name: str) -> Path:
     """Path of a bundled data file (``model.npz``, ``calibration.json`` …)."""
     return Path(str(resources.files("gpsguard") / "data" / name))
+
+
+def bundled_artifacts(profile: str) -> tuple[Path, Path]:
+    """(model, calibration) bundled for a receiver ``profile`` (``BUNDLED_PROFILES``)."""
+    if profile not in BUNDLED_PROFILES:
+        raise ValueError(f"no bundled model for profile {profile!r}; known: "
+                         + ", ".join(BUNDLED_PROFILES))
+    model, calibration = BUNDLED_PROFILES[profile]
+    return bundled_path(model), bundled_path(calibration)
 
 
 def load_model(path: str | Path) -> MlpPredictor:
@@ -134,7 +151,7 @@ def calibration_from_dict(section: dict[str, Any], where: str) -> Calibration:
                 "standstill_threshold_m"):
         if not getattr(cal, key) > 0:
             raise CalibrationFileError(f"{where}.{key}: must be positive")
-    for key in ("mu0_m", "moving_speed_mps"):
+    for key in ("mu0_m", "moving_speed_mps", "step_revert_s", "reference_baseline_m"):
         if getattr(cal, key) < 0:
             raise CalibrationFileError(f"{where}.{key}: must not be negative")
     return cal
@@ -173,7 +190,12 @@ def consistency_from_dict(section: Any, where: str) -> ConsistencyCalibration:
         gps_noise_m=_number(section, "gps_noise_m", where, positive=True),
         distance_sigma=_number(section, "distance_sigma", where),
         bias_sigma_rps=_number(section, "bias_sigma_rps", where),
-        track_distance_sigma=_number(section, "track_distance_sigma", where))
+        track_distance_sigma=_number(section, "track_distance_sigma", where),
+        # optional (files from before the receiver's wandering error was modelled: none)
+        markov_sigma_m=(_number(section, "markov_sigma_m", where)
+                        if "markov_sigma_m" in section else 0.0),
+        markov_tau_s=(_number(section, "markov_tau_s", where)
+                      if "markov_tau_s" in section else 0.0))
     horizons = section.get("horizons")
     if not isinstance(horizons, list) or not horizons:
         raise CalibrationFileError(f"{where}.horizons: must be a non-empty list")

@@ -10,20 +10,33 @@ for each calibration session, how far its largest error exceeds the largest erro
 
 μ0, σ0 and n0 come from feeding every clean displacement error through Algorithm 1's own
 recursion from an empty state (n0 is the number of epochs used).
+
+Position steps that jump back (a consumer receiver's multipath: the fix jumps by metres
+for a few seconds, then returns) are not errors of the odometry but of the receiver, and
+the latched monitor holds them back (``Monitor``, ``Calibration.step_revert_s``). So the
+thresholds are computed without them, found as the monitor would see them: an epoch that
+a displacement, speed or adaptive check flags and that a later flagged epoch cancels
+within ``STEP_SEARCH_S`` (``core.steps.StepHold`` run over the clean errors).
+The thresholds and the steps are recomputed in turn until the set of steps no longer
+changes. ``step_revert_s`` = the leave-one-session-out margin × the longest step found
+(0, and the file has no such key, when no step is found: the hdd-like RTK data has none).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from gpsguard.core.detector import AdaptiveDbscan, Calibration
+from gpsguard.core.detector import AdaptiveDbscan, AttackType, Calibration
+from gpsguard.core.monitor import GpsFix
 from gpsguard.core.predictor import Predictor
+from gpsguard.core.reference import ReferenceConfig
+from gpsguard.core.steps import StepHold
 from gpsguard_tools.calibrate_consistency import (
     ConsistencySamples,
     observing_calibration,
@@ -34,6 +47,29 @@ from gpsguard_tools.train import observing_monitor
 MIN_MARGIN = 1.2
 MARGIN_SAFETY = 1.1
 EPSILON_SIGMAS = 5.0
+STEP_SEARCH_S = 10.0
+"""Longest jump-back looked for: a step that stays longer is an offset for the horizons."""
+STEP_ITERATIONS = 20
+BASELINE_BIAS = 1e-3
+"""The references learn from GPS displacement long enough that the noise makes its length
+too long by at most this fraction (about σ_d²/L², σ_d = √2 × the fix noise)."""
+
+
+def reference_baseline_m(drives: Sequence[PreparedDrive]) -> float:
+    """``Calibration.reference_baseline_m`` for a receiver with the fix noise of these
+    drives (from standstill), or 0 when it is within the heading initialisation's own 5 m
+    (cm-level fixes: epoch-by-epoch learning is unbiased enough)."""
+    still = []
+    for d in drives:
+        fixes = epoch_fixes(d, d.gps_east_m, d.gps_north_m)
+        for k in range(1, len(fixes)):
+            a, b, m = fixes[k - 1], fixes[k], d.motions[k]
+            if a is not None and b is not None and m is not None and m.stationary:
+                still += [b.east_m - a.east_m, b.north_m - a.north_m]
+    if len(still) <= 10:
+        return 0.0
+    baseline = float(np.std(still)) / math.sqrt(BASELINE_BIAS)
+    return baseline if baseline > ReferenceConfig().init_baseline_m else 0.0
 
 
 @dataclass
@@ -46,39 +82,115 @@ class CleanErrors:
     stationary_gps_m: NDArray[np.float64]
     """GPS displacement components (east and north) of standstill epochs."""
     standstill_offset_m: NDArray[np.float64]
-    """Drift of the fixes from the standstill anchor, over standing epochs past settling."""
+    """Drift of the fixes from the standstill anchor, per verdict (0 when not standing or
+    still settling)."""
     consistency: ConsistencySamples
+    t_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    """Time of each verdict (s)."""
+    error_en: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
+    """(n, 2) GPS − predicted displacement per verdict (NaN while no heading is known)."""
+    epoch: NDArray[np.int_] = field(default_factory=lambda: np.zeros(0, dtype=int))
+    """The epoch index of each verdict."""
 
 
-def clean_errors(drive: PreparedDrive, predictor: Predictor) -> CleanErrors:
-    """Run an observing monitor over a clean drive and keep its errors."""
-    monitor = observing_monitor(observing_calibration())
+def clean_errors(drive: PreparedDrive, predictor: Predictor,
+                 reference_baseline_m: float = 0.0,
+                 held: dict[int, tuple[float, float]] | None = None) -> CleanErrors:
+    """Run an observing monitor over a clean drive and keep its errors. ``held``: epoch →
+    the offset of a position step held there (``step_offsets``), taken off those fixes, as
+    the daemon's horizons take it off (the consistency residuals without the multipath)."""
+    monitor = observing_monitor(observing_calibration(), reference_baseline_m)
     fixes = epoch_fixes(drive, drive.gps_east_m, drive.gps_north_m)
+    for k, (de, dn) in (held or {}).items():
+        f = fixes[k]
+        if f is not None:
+            fixes[k] = GpsFix(f.t_s, f.east_m - de, f.north_m - dn, f.speed_mps)
     disp: list[float] = []
     speed: list[float] = []
     still: list[float] = []
     offsets: list[float] = []
-    horizon: list[tuple[float, float, float, float]] = []
+    times: list[float] = []
+    epochs: list[int] = []
+    err: list[tuple[float, float]] = []
+    horizon: list[tuple[float, float, float, float, float]] = []
     judged: list[tuple[float, float, float, float, float]] = []
-    for _, motion, verdict in monitor_verdicts(monitor, drive, predict_bodies(drive, predictor),
+    nan = math.nan
+    for k, motion, verdict in monitor_verdicts(monitor, drive, predict_bodies(drive, predictor),
                                                fixes):
+        epochs.append(k)
         disp.append(verdict.displacement_error_m)
         speed.append(verdict.speed_error_mps)
+        times.append(verdict.t_s)
+        offsets.append(verdict.standstill_offset_m)
         if verdict.heading_known:
             judged.append((verdict.t_s, *verdict.gps_en, *verdict.predicted_en))
+            err.append((verdict.gps_en[0] - verdict.predicted_en[0],
+                        verdict.gps_en[1] - verdict.predicted_en[1]))
+        else:
+            err.append((nan, nan))
         if monitor.last_consistency is not None:
-            horizon += [(h.horizon_s, h.residual_m, h.distance_m, h.lever_m_s)
+            horizon += [(h.horizon_s, h.residual_m, h.distance_m, h.lever_m_s, h.age_s)
                         for h in monitor.last_consistency.horizons]
         if motion.stationary:
             still.extend(verdict.gps_en)
-            if verdict.standstill_offset_m > 0.0:
-                offsets.append(verdict.standstill_offset_m)
-    h = np.asarray(horizon, dtype=float).reshape(-1, 4)
+    h = np.asarray(horizon, dtype=float).reshape(-1, 5)
     j = np.asarray(judged, dtype=float).reshape(-1, 5)
     samples = ConsistencySamples(drive.name, h[:, 0], h[:, 1], h[:, 2], h[:, 3], j[:, 0],
-                                 j[:, 1:3], j[:, 3:5])
+                                 j[:, 1:3], j[:, 3:5], h[:, 4])
     return CleanErrors(drive.name, np.asarray(disp), np.asarray(speed), np.asarray(still),
-                       np.asarray(offsets), samples)
+                       np.asarray(offsets), samples, np.asarray(times),
+                       np.asarray(err, dtype=float).reshape(-1, 2), np.asarray(epochs, dtype=int))
+
+
+def find_steps(e: CleanErrors, cal: Calibration, tolerance_m: float | None = None,
+               offsets: dict[int, tuple[float, float]] | None = None) -> list[list[int]]:
+    """The position steps that jumped back, as the latched monitor judges them with
+    ``cal`` (``core.steps.StepHold``, held up to ``STEP_SEARCH_S``): per step, the indices
+    of its flagged verdicts, from the onset to the jump back. ``offsets``, if given, gets
+    epoch → the offset held there, for the fixes of those steps."""
+    eps = cal.epsilon_sigmas * cal.sigma0_m
+    flagged = ((e.displacement_m > cal.displacement_threshold_m)
+               | (e.speed_mps > cal.speed_threshold_mps)
+               | (np.abs(e.displacement_m - cal.mu0_m) > eps))
+    hold = StepHold(STEP_SEARCH_S, tolerance_m or cal.displacement_threshold_m)
+    steps: list[list[int]] = []
+    inside: list[int] = []
+    held: dict[int, tuple[float, float]] = {}
+    for i in range(e.t_s.size):
+        if not np.isfinite(e.error_en[i, 0]):
+            hold.reset()
+            continue
+        was = hold.holding
+        out = hold.judge(float(e.t_s[i]), (float(e.error_en[i, 0]), float(e.error_en[i, 1])),
+                         bool(flagged[i]), bool(flagged[i]), AttackType.NONE)
+        if flagged[i]:
+            inside = inside + [i] if was else [i]
+        if not was:
+            held = {}
+        if out.held and hold.holding:
+            held[int(e.epoch[i])] = out.jump_en
+        if out.jumped_back_after_s is not None:
+            steps.append(inside)
+            if offsets is not None:
+                offsets.update(held)
+    return steps
+
+
+def step_offsets(e: CleanErrors, section: dict[str, Any]) -> dict[int, tuple[float, float]]:
+    """Epoch → the position offset of a step that jumped back, held at that fix."""
+    offsets: dict[int, tuple[float, float]] = {}
+    find_steps(e, calibration_from_section(section), offsets=offsets)
+    return offsets
+
+
+def _without_steps(e: CleanErrors, steps: Sequence[Sequence[int]]) -> CleanErrors:
+    keep = np.ones(e.displacement_m.size, dtype=bool)
+    still_keep = np.ones(e.displacement_m.size, dtype=bool)
+    for step in steps:
+        keep[list(step)] = False
+        still_keep[step[0]:step[-1] + 1] = False  # standing: offsets from the anchor while jumped
+    return replace(e, displacement_m=e.displacement_m[keep], speed_mps=e.speed_mps[keep],
+                   standstill_offset_m=e.standstill_offset_m[still_keep])
 
 
 def loso_margin(per_session_max: Sequence[float]) -> float:
@@ -92,14 +204,47 @@ def loso_margin(per_session_max: Sequence[float]) -> float:
     return max(MIN_MARGIN, MARGIN_SAFETY * worst)
 
 
-def calibrate(errors: Sequence[CleanErrors], predictor: Predictor) -> dict[str, Any]:
-    """The calibration section for one predictor."""
+def calibrate(errors: Sequence[CleanErrors], predictor: Predictor,
+              receiver_errors: bool = True) -> dict[str, Any]:
+    """The calibration section for one predictor, thresholds without the position steps
+    that jump back (the module docstring). ``receiver_errors`` False (a cm-level receiver,
+    ``reference_baseline_m`` 0): no steps are looked for, the thresholds cover everything."""
+    steps: list[list[list[int]]] = [[] for _ in errors]
+    for iteration in range(STEP_ITERATIONS if receiver_errors else 1):
+        section = _thresholds([_without_steps(e, s) for e, s in zip(errors, steps, strict=True)],
+                              predictor)
+        cal = calibration_from_section(section)
+        # the first round's displacement threshold still covers the jumps themselves: judge
+        # "jumped back" against the adaptive check's bound instead
+        tolerance = cal.mu0_m + cal.epsilon_sigmas * cal.sigma0_m if iteration == 0 else None
+        if not receiver_errors:
+            break
+        found = [find_steps(e, cal, tolerance) for e in errors]
+        if found == steps:
+            break
+        steps = found
+    durations = [max(float(e.t_s[st[-1]] - e.t_s[st[0]]) for st in s)
+                 for e, s in zip(errors, steps, strict=True) if s]
+    if durations:
+        section["step_revert_s"] = loso_margin(durations) * max(durations)
+        section["steps_found"] = sum(len(s) for s in steps)
+    return section
+
+
+def calibration_from_section(section: dict[str, Any]) -> Calibration:
+    from gpsguard.artifacts import calibration_from_dict
+
+    return calibration_from_dict(section, "calibration")
+
+
+def _thresholds(errors: Sequence[CleanErrors], predictor: Predictor) -> dict[str, Any]:
     disp = np.concatenate([e.displacement_m for e in errors])
     if disp.size < 2:
         raise ValueError("calibration needs at least two compared epochs of clean driving")
     disp_max = [float(e.displacement_m.max()) for e in errors if e.displacement_m.size]
     speed_max = [float(e.speed_mps.max()) for e in errors if e.speed_mps.size]
-    still_max = [float(e.standstill_offset_m.max()) for e in errors if e.standstill_offset_m.size]
+    still_max = [float(e.standstill_offset_m.max()) for e in errors
+                 if e.standstill_offset_m.size and e.standstill_offset_m.max() > 0.0]
     margin_d, margin_s = loso_margin(disp_max), loso_margin(speed_max)
     margin_still = loso_margin(still_max)
     dbscan = AdaptiveDbscan(0.0, 0.0, 0, EPSILON_SIGMAS)
@@ -112,7 +257,8 @@ def calibrate(errors: Sequence[CleanErrors], predictor: Predictor) -> dict[str, 
         mu0_m=mu, sigma0_m=sigma, n0=n, epsilon_sigmas=EPSILON_SIGMAS,
         standstill_threshold_m=margin_still * max(still_max) if still_max else math.inf)
     return {
-        **{k: v for k, v in cal.__dict__.items() if math.isfinite(v)},
+        **{k: v for k, v in cal.__dict__.items()
+           if math.isfinite(v) and k not in ("step_revert_s", "reference_baseline_m")},
         "predictor_identity": getattr(predictor, "identity", predictor.name),
         "max_displacement_error_m": max(disp_max),
         "max_speed_error_mps": max(speed_max),
@@ -128,17 +274,20 @@ def calibrate(errors: Sequence[CleanErrors], predictor: Predictor) -> dict[str, 
     }
 
 
-def consistency(errors: Sequence[CleanErrors], noise_m: float) -> dict[str, Any]:
-    """The calibration's ``consistency`` section (see ``calibrate_consistency``)."""
+def consistency(errors: Sequence[CleanErrors], noise_m: float,
+                receiver_errors: bool = True) -> dict[str, Any]:
+    """The calibration's ``consistency`` section (see ``calibrate_consistency``); the
+    receiver's wandering error is fitted only with ``receiver_errors``."""
     from gpsguard.core.consistency import ConsistencyCalibration
     from gpsguard_tools.calibrate_consistency import (
+        MARKOV_TAUS_S,
         consistency_section,
         fit_error_model,
         horizon_limits,
     )
 
     samples = [e.consistency for e in errors]
-    model = fit_error_model(samples, noise_m)
+    model = fit_error_model(samples, noise_m, MARKOV_TAUS_S if receiver_errors else ())
     cal = ConsistencyCalibration(model, horizon_limits(samples, model, loso_margin))
     return consistency_section(cal, samples)
 

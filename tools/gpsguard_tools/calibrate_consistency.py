@@ -4,9 +4,14 @@ An observing monitor (it never flags, so it trusts every fix) runs the consisten
 with a unit error model and no thresholds, and keeps for every horizon and fix the residual
 r between GPS and dead-reckoning, the distance d and the bias lever L since the anchor.
 
-- The error model σ² = 2·σ_gps² + (σ_d·d)² + (σ_b·L)² is a non-negative least-squares fit
-  of r² on (1, d², L²) over all horizons (σ_gps from the standstill noise when the fit
-  leaves it below that), then scaled so that the 95th percentile of r/σ is 1.
+- The error model σ² = 2·σ_gps² + 2·σ_m²·(1 − exp(−a/τ)) + (σ_d·d)² + (σ_b·L)² is a
+  non-negative least-squares fit of r² on (1, 1 − exp(−a/τ), d², L²) over all horizons
+  (a the age of the fix compared with; σ_gps from the standstill noise when the fit
+  leaves it below that), for each τ of ``MARKOV_TAUS_S``, keeping the τ that fits best;
+  then scaled so that the 95th percentile of r/σ is 1. The σ_m term is a receiver whose
+  error wanders over tens of seconds (a consumer receiver's Gauss–Markov error): without
+  it σ_gps has to cover the 60 s difference and the 10 s horizon goes blind. When the
+  fit leaves σ_m at 0 the file has no such keys.
 - Per horizon: z_threshold = margin × the largest clean z, with the leave-one-session-out
   margin of the static thresholds (``loso_margin``) but at least ``MIN_Z_MARGIN`` (1.5);
   the CUSUM's slack k is ``CUSUM_SLACK`` (0.9) × that threshold (a lower slack integrates
@@ -24,7 +29,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -33,6 +38,8 @@ from numpy.typing import NDArray
 from gpsguard.core.consistency import ConsistencyCalibration, ErrorModel, HorizonLimits
 
 HORIZONS_S = (10.0, 60.0)
+MARKOV_TAUS_S = (15.0, 30.0, 60.0, 120.0, 240.0)
+"""Correlation times tried for the receiver's wandering error (the best fit is kept)."""
 TRACK_WINDOWS_S = (60.0, 300.0, 600.0)
 MIN_TRACK_DISTANCE_M = 100.0
 MIN_Z_MARGIN = 1.5
@@ -66,10 +73,16 @@ class ConsistencySamples:
     """(n, 2) GPS displacement per judged fix."""
     pred_en: NDArray[np.float64]
     """(n, 2) the reference's predicted displacement per judged fix."""
+    age_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    """Per horizon sample: the age of the fix compared with (s); empty = the horizon."""
+
+    def ages(self) -> NDArray[np.float64]:
+        return self.age_s if self.age_s.size == self.horizon_s.size else self.horizon_s
 
 
-def _nonnegative_fit(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-    """min |a x − b| with x ≥ 0, by trying every subset of columns (a has three)."""
+def _nonnegative_fit(a: NDArray[np.float64],
+                     b: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+    """(x, cost) of min |a x − b| with x ≥ 0, by trying every subset of the few columns."""
     best, best_cost = np.zeros(a.shape[1]), float(np.sum(b * b))
     for k in range(1, a.shape[1] + 1):
         for cols in itertools.combinations(range(a.shape[1]), k):
@@ -81,10 +94,13 @@ def _nonnegative_fit(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[
             cost = float(np.sum((a @ full - b) ** 2))
             if cost < best_cost:
                 best, best_cost = full, cost
-    return best
+    return best, best_cost
 
 
-def fit_error_model(samples: Sequence[ConsistencySamples], gps_noise_m: float) -> ErrorModel:
+def fit_error_model(samples: Sequence[ConsistencySamples], gps_noise_m: float,
+                    markov_taus_s: Sequence[float] = MARKOV_TAUS_S) -> ErrorModel:
+    """The error model of the module docstring; ``markov_taus_s`` empty: no wandering
+    error term (a cm-level receiver)."""
     r = np.concatenate([s.residual_m for s in samples])
     d = np.concatenate([s.distance_m for s in samples])
     lever = np.concatenate([s.lever_m_s for s in samples])
@@ -97,14 +113,28 @@ def fit_error_model(samples: Sequence[ConsistencySamples], gps_noise_m: float) -
         sel = hz == h
         weight[sel] = 1.0 / max(float(np.mean(r[sel] ** 2)), 1e-12)
     w = np.sqrt(weight)
-    a = np.stack([np.full(r.size, 2.0), d ** 2, lever ** 2], axis=1) * w[:, None]
-    c = _nonnegative_fit(a, r ** 2 * w)
+    age = np.concatenate([s.ages() for s in samples])
+    columns = [np.full(r.size, 2.0), d ** 2, lever ** 2]
+    # (cost, τ, [σ_gps², σ_m², σ_d², σ_b²]) per τ tried; without τs the old three columns
+    fits: list[tuple[float, float, NDArray[np.float64]]] = []
+    if not markov_taus_s:
+        c, cost = _nonnegative_fit(np.stack(columns, axis=1) * w[:, None], r ** 2 * w)
+        fits.append((cost, 0.0, np.array([c[0], 0.0, c[1], c[2]])))
+    for tau in markov_taus_s:
+        a = np.stack([columns[0], -2.0 * np.expm1(-age / tau), *columns[1:]],
+                     axis=1) * w[:, None]
+        c, cost = _nonnegative_fit(a, r ** 2 * w)
+        fits.append((cost, tau, c))
+    _, tau, c = min(fits, key=lambda f: f[0])
     g2 = max(float(c[0]), gps_noise_m ** 2)
-    model = ErrorModel(math.sqrt(g2), math.sqrt(float(c[1])), math.sqrt(float(c[2])), 0.0)
-    z = r / np.array([model.sigma_m(x, y) for x, y in zip(d, lever, strict=True)])
+    markov = math.sqrt(float(c[1]))
+    model = ErrorModel(math.sqrt(g2), math.sqrt(float(c[2])), math.sqrt(float(c[3])), 0.0,
+                       markov, tau if markov > 0 else 0.0)
+    z = r / np.array([model.sigma_m(x, y, t) for x, y, t in zip(d, lever, age, strict=True)])
     k = float(np.percentile(z, 95))
     return ErrorModel(model.gps_noise_m * k, model.distance_sigma * k, model.bias_sigma_rps * k,
-                      track_distance_sigma(samples))
+                      track_distance_sigma(samples), model.markov_sigma_m * k,
+                      model.markov_tau_s)
 
 
 def track_distance_sigma(samples: Sequence[ConsistencySamples]) -> float:
@@ -137,8 +167,8 @@ def horizon_limits(samples: Sequence[ConsistencySamples], model: ErrorModel,
         for s in samples:
             sel = s.horizon_s == h
             z = s.residual_m[sel] / np.array([
-                model.sigma_m(x, y) for x, y in zip(s.distance_m[sel], s.lever_m_s[sel],
-                                                    strict=True)])
+                model.sigma_m(x, y, a) for x, y, a in zip(s.distance_m[sel], s.lever_m_s[sel],
+                                                          s.ages()[sel], strict=True)])
             per_session.append(z)
         all_z = np.concatenate(per_session)
         if all_z.size == 0:
@@ -168,6 +198,8 @@ def consistency_section(cal: ConsistencyCalibration, samples: Sequence[Consisten
         "distance_sigma": m.distance_sigma,
         "bias_sigma_rps": m.bias_sigma_rps,
         "track_distance_sigma": m.track_distance_sigma,
+        **({"markov_sigma_m": m.markov_sigma_m, "markov_tau_s": m.markov_tau_s}
+           if m.markov_sigma_m > 0 else {}),
         "horizons": [{"horizon_s": h.horizon_s, "z_threshold": h.z_threshold,
                       "cusum_slack": h.cusum_slack, "cusum_threshold": h.cusum_threshold}
                      for h in cal.horizons],

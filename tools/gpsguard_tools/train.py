@@ -53,13 +53,16 @@ class TrainingResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def observing_monitor(consistency: ConsistencyCalibration | None = None) -> Monitor:
+def observing_monitor(consistency: ConsistencyCalibration | None = None,
+                      reference_baseline_m: float = 0.0) -> Monitor:
     """A monitor that never flags (so it learns its reference from every epoch); with
-    ``consistency`` (thresholds at infinity) it also measures the consistency residuals."""
+    ``consistency`` (thresholds at infinity) it also measures the consistency residuals.
+    ``reference_baseline_m``: as ``Calibration.reference_baseline_m``."""
     inf = math.inf
     config = MonitorConfig(consistency=ConsistencyConfig()) if consistency else None
-    return Monitor(Detector(Calibration(inf, inf, 0.0, 1.0, 2), adaptive=False), config=config,
-                   consistency=consistency)
+    return Monitor(Detector(Calibration(inf, inf, 0.0, 1.0, 2,
+                                        reference_baseline_m=reference_baseline_m),
+                            adaptive=False), config=config, consistency=consistency)
 
 
 def collect_windows(drives: Sequence[PreparedDrive], limit: int = DEFAULT_SAMPLES) -> TrainingSet:

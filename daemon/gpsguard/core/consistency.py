@@ -72,10 +72,23 @@ class ErrorModel:
     """σ of the residual gyro bias (rad/s), times the lever ∫ v·(t − t0) dt."""
     track_distance_sigma: float
     """σ per metre driven of the latched track, dead-reckoned with the learning reference."""
+    markov_sigma_m: float = 0.0
+    """Per-axis σ of a slowly wandering fix error (a consumer receiver's first-order
+    Gauss–Markov error: atmosphere, orbits, multipath background); 0 = none."""
+    markov_tau_s: float = 0.0
+    """Its correlation time (s): two fixes ``age`` apart differ by it with variance
+    2·σ_m²·(1 − exp(−age/τ))."""
 
-    def sigma_m(self, distance_m: float, lever_m_s: float) -> float:
-        return math.sqrt(2.0 * self.gps_noise_m ** 2 + (self.distance_sigma * distance_m) ** 2
+    def sigma_m(self, distance_m: float, lever_m_s: float, age_s: float = 0.0) -> float:
+        return math.sqrt(2.0 * self.gps_noise_m ** 2 + self.markov_var_m2(age_s)
+                         + (self.distance_sigma * distance_m) ** 2
                          + (self.bias_sigma_rps * lever_m_s) ** 2)
+
+    def markov_var_m2(self, age_s: float) -> float:
+        """Variance (m², per axis) the wandering error adds between fixes ``age_s`` apart."""
+        if self.markov_sigma_m <= 0.0 or self.markov_tau_s <= 0.0:
+            return 0.0
+        return 2.0 * self.markov_sigma_m ** 2 * -math.expm1(-age_s / self.markov_tau_s)
 
     def track_sigma_m(self, distance_m: float) -> float:
         return math.sqrt(2.0 * self.gps_noise_m ** 2
@@ -284,7 +297,7 @@ class ConsistencyCheck:
                               key=lambda h: h.horizon_s, default=lim).z_threshold
             d = self._distance_m - a.distance_m
             lever = (self._distance_time - a.distance_time_m_s) - a.clock_s * d
-            sigma = model.sigma_m(d, lever)
+            sigma = model.sigma_m(d, lever, age)
             z = r / sigma
             self._cusum[i] = max(0.0, self._cusum[i] + z - lim.cusum_slack)
             results.append(HorizonResult(lim.horizon_s, age, r, sigma, d, lever, z,

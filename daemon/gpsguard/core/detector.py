@@ -46,6 +46,13 @@ class Calibration:
     standstill_threshold_m: float = math.inf
     """Largest drift of the GPS from where a standing car stopped (inf: check off, as in
     the paper). See ``Monitor``: while the speedometer reads 0 the car cannot move."""
+    reference_baseline_m: float = 0.0
+    """The heading/scale references learn from clean GPS displacement summed to this
+    length (``ReferenceConfig.learn_baseline_m``); 0 = epoch by epoch (cm-level fixes)."""
+    step_revert_s: float = 0.0
+    """Longest a clean position step took to jump back (a multipath jump of a consumer
+    receiver), with margin; 0 = every step is an alarm at once (none seen in calibration).
+    See ``Monitor``: the latched monitor holds a step's alarm back this long."""
 
 
 class AdaptiveDbscan:

@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gpsguard.core.consistency import (
+    SLOW_REFERENCE,
     ConsistencyCalibration,
     ConsistencyCheck,
     ConsistencyConfig,
@@ -32,7 +33,8 @@ from gpsguard.core.consistency import (
 )
 from gpsguard.core.detector import AttackType, Decision, Detector, Errors
 from gpsguard.core.motion import EpochMotion
-from gpsguard.core.reference import OdometryReference
+from gpsguard.core.reference import OdometryReference, ReferenceConfig
+from gpsguard.core.steps import StepHold
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,9 @@ class Verdict:
     """The horizon that gave ``consistency_score``."""
     cleared: str | None = None
     """Set on the fix that cleared a latched alarm: why it cleared."""
+    step_held: bool = False
+    """A position step is held back as a possible multipath jump (see ``Monitor``): the
+    per-epoch verdict stands, but it raises no alarm unless the step stays."""
 
     @property
     def anomalous(self) -> bool:
@@ -82,8 +87,9 @@ class Verdict:
 
     @property
     def alarm(self) -> bool:
-        """The alarm the monitor raises for this fix: the per-epoch verdict or a latch."""
-        return self.anomalous or self.latched is not AttackType.NONE
+        """The alarm the monitor raises for this fix: the per-epoch verdict (unless a
+        step is held back) or a latch."""
+        return (self.anomalous and not self.step_held) or self.latched is not AttackType.NONE
 
     @property
     def alarm_attack(self) -> AttackType:
@@ -121,20 +127,32 @@ GPSGUARD = GPSGUARD_LATCHED
 
 
 class Monitor:
-    """Detector + odometry reference, driven epoch by epoch. All state lives here."""
+    """Detector + odometry reference, driven epoch by epoch. All state lives here.
+
+    With consistency on and a calibration that saw position steps jump back on clean drives
+    (``Calibration.step_revert_s`` > 0: a consumer receiver's multipath), a per-epoch
+    anomaly that arrives as one step, with no alarm up, is *held back* (``core.steps``):
+    the verdict stands (``attack``), but the alarm waits until the step jumps back (no
+    alarm), the anomalies go on (the alarm), or ``step_revert_s`` passes (the horizons
+    judge the offset).
+    """
 
     def __init__(self, detector: Detector, reference: OdometryReference | None = None,
                  config: MonitorConfig | None = None,
                  consistency: ConsistencyCalibration | None = None) -> None:
         self.detector = detector
-        self.reference = reference or OdometryReference()
+        baseline = detector.calibration.reference_baseline_m
+        self.reference = reference or OdometryReference(
+            ReferenceConfig(learn_baseline_m=baseline))
         self.config = config or MonitorConfig()
         self.consistency: ConsistencyCheck | None = None
         if self.config.consistency is not None:
             if consistency is None:
                 raise ValueError("this monitor configuration checks consistency: it needs "
                                  "the calibration's 'consistency' section")
-            self.consistency = ConsistencyCheck(consistency, self.config.consistency)
+            self.consistency = ConsistencyCheck(consistency, self.config.consistency,
+                                                replace(SLOW_REFERENCE,
+                                                        learn_baseline_m=baseline))
         self._alarm = AttackType.NONE
         self._agree_s = 0.0
         self._dropped: str | None = None
@@ -149,6 +167,9 @@ class Monitor:
         self._pending_distance_m = 0.0
         self._pending_s = 0.0
         self._pending_speed_sum = 0.0
+        cal = detector.calibration
+        self._steps = (StepHold(cal.step_revert_s, cal.displacement_threshold_m)
+                       if self.consistency is not None and cal.step_revert_s > 0 else None)
 
     def update(self, motion: EpochMotion, body_disp_m: NDArray[np.float64],
                fix: GpsFix | None) -> Verdict | None:
@@ -205,6 +226,8 @@ class Monitor:
         if self.consistency is None:
             return
         self.consistency.reset()
+        if self._steps is not None:
+            self._steps.reset()
         if self._alarm is not AttackType.NONE:
             self._alarm = AttackType.NONE
             self._dropped = reason
@@ -248,14 +271,20 @@ class Monitor:
         """Judge the fix over the horizons; latch, hold or clear the alarm."""
         assert self.consistency is not None and self.config.consistency is not None
         cfg = self.config.consistency
-        result = self.consistency.judge(fix.t_s, fix.east_m, fix.north_m)
+        held, jump, raised = self._hold_step(fix, verdict, decision)
+        result = self.consistency.judge(fix.t_s, fix.east_m - jump[0], fix.north_m - jump[1])
         self.last_consistency = result
         cleared = None
         if self._alarm is AttackType.NONE:
-            if verdict.anomalous or result.alarm:
-                self._alarm = verdict.attack if verdict.anomalous else _drift_type(verdict,
-                                                                                    result)
-                self._by_consistency = not verdict.anomalous
+            if raised is not AttackType.NONE:
+                self._alarm = raised
+                self._by_consistency = False
+                self._agree_s = 0.0
+                self.consistency.latch(fix.t_s, None)
+            elif (verdict.anomalous and not held) or result.alarm:
+                per_epoch = verdict.anomalous and not held
+                self._alarm = verdict.attack if per_epoch else _drift_type(verdict, result)
+                self._by_consistency = not per_epoch
                 self._agree_s = 0.0
                 self.consistency.latch(fix.t_s, None if verdict.anomalous else result)
         else:
@@ -285,12 +314,30 @@ class Monitor:
                                f"consistency z {result.z_score:.2f} of its threshold)")
                     self._alarm = AttackType.NONE
                     self.consistency.reanchor(self.reference)
-        clean = self._alarm is AttackType.NONE and not verdict.anomalous
+        clean = self._alarm is AttackType.NONE and not verdict.anomalous and not held
         trusted = (clean and decision.score < self.config.trust_score
                    and result.score < cfg.trust_fraction)
         self.consistency.on_fix(fix.t_s, fix.east_m, fix.north_m, clean, trusted,
                                 self.config.max_gap_s)
-        return _with_consistency(verdict, self._alarm, result, cleared or self.take_clear_reason())
+        return replace(_with_consistency(verdict, self._alarm, result,
+                                         cleared or self.take_clear_reason()),
+                       step_held=held and self._alarm is AttackType.NONE)
+
+    def _hold_step(self, fix: GpsFix, verdict: Verdict,
+                   decision: Decision) -> tuple[bool, tuple[float, float], AttackType]:
+        """Position steps that may jump back (``core.steps``). Returns whether this fix's
+        anomaly is held back, the jump to take off the fix for the horizons, and the type
+        of an alarm to raise now (NONE: none)."""
+        if self._steps is None or self._alarm is not AttackType.NONE \
+                or not verdict.heading_known:
+            if self._steps is not None:
+                self._steps.reset()
+            return False, (0.0, 0.0), AttackType.NONE
+        err = (verdict.gps_en[0] - verdict.predicted_en[0],
+               verdict.gps_en[1] - verdict.predicted_en[1])
+        out = self._steps.judge(fix.t_s, err, decision.by_motion, verdict.anomalous,
+                                verdict.attack)
+        return out.held, out.jump_en, out.raised
 
     def _hold(self, decision: Decision) -> AttackType:
         """The alarm-hold state machine; returns the attack type to report."""
@@ -312,6 +359,8 @@ class Monitor:
 
     def _lose_gps(self, motion: EpochMotion) -> None:
         self._last_fix = None
+        if self._steps is not None:
+            self._steps.reset()
         if not motion.stationary:
             self.reference.forget_heading()
         self._reset_pending()

@@ -40,6 +40,13 @@ class ReferenceConfig:
     scale_min: float = 0.9
     scale_max: float = 1.1
     min_scale_baseline_m: float = 1.0
+    learn_baseline_m: float = 0.0
+    """Clean displacements are summed until both the GPS and the predicted sum are this
+    long, then learnt from once (0: every epoch on its own). A noisy receiver needs it:
+    the length of a GPS displacement d with per-axis noise σ is on average about
+    σ²/|d| too long, which learnt epoch by epoch (1–3 m at 10 Hz, σ ≈ 0.5 m) drives the
+    odometer scale to its bound. The gains apply per summed epoch, the heading bound per
+    second, as epoch by epoch; the heading is first initialised over at least this too."""
 
 
 class OdometryReference:
@@ -53,6 +60,9 @@ class OdometryReference:
         self.scale = 1.0
         self._init_gps = np.zeros(2)
         self._init_pred = np.zeros(2)
+        self._sum = [0.0, 0.0, 0.0, 0.0, 0.0]
+        """GPS east, north, predicted east, north, duration (s) summed toward the baseline."""
+        self._summed = 0
 
     def predict_en(self, window_heading_rad: NDArray[np.float64],
                    body_disp_m: NDArray[np.float64]) -> tuple[float, float]:
@@ -73,29 +83,49 @@ class OdometryReference:
               duration_s: float) -> None:
         """Pull heading, bias and scale toward a GPS displacement judged clean."""
         cfg = self.config
-        gps_len = math.hypot(*gps_en)
-        pred_len = math.hypot(*pred_en)
         if not self.heading_known:
             self._initialise(gps_en, pred_en)
             return
+        epochs = 1
+        if cfg.learn_baseline_m > 0.0:
+            s = self._sum
+            s[0] += gps_en[0]
+            s[1] += gps_en[1]
+            s[2] += pred_en[0]
+            s[3] += pred_en[1]
+            s[4] += duration_s
+            self._summed += 1
+            if min(math.hypot(s[0], s[1]), math.hypot(s[2], s[3])) < cfg.learn_baseline_m:
+                return
+            gps_en, pred_en, duration_s, epochs = (s[0], s[1]), (s[2], s[3]), s[4], self._summed
+            self._reset_sum()
+        gps_len = math.hypot(*gps_en)
+        pred_len = math.hypot(*pred_en)
         if gps_len >= cfg.min_course_baseline_m and pred_len >= cfg.min_course_baseline_m:
             error = math.remainder(math.atan2(gps_en[1], gps_en[0])
                                    - math.atan2(pred_en[1], pred_en[0]), math.tau)
             bound = math.radians(cfg.max_heading_rate_dps) * duration_s
-            self.heading_rad += min(bound, max(-bound, cfg.heading_gain * error))
+            gain = min(1.0, cfg.heading_gain * epochs)
+            self.heading_rad += min(bound, max(-bound, gain * error))
             limit = math.radians(cfg.max_bias_dps)
-            self.bias_rps = min(limit, max(-limit, self.bias_rps - cfg.bias_gain * error))
+            self.bias_rps = min(limit, max(-limit,
+                                           self.bias_rps - cfg.bias_gain * epochs * error))
         if gps_len >= cfg.min_scale_baseline_m and pred_len >= cfg.min_scale_baseline_m:
             ratio = gps_len / pred_len
-            self.scale += cfg.scale_gain * (ratio * self.scale - self.scale)
+            gain = min(1.0, cfg.scale_gain * epochs)
+            self.scale += gain * (ratio * self.scale - self.scale)
             self.scale = min(cfg.scale_max, max(cfg.scale_min, self.scale))
+
+    def _reset_sum(self) -> None:
+        self._sum = [0.0, 0.0, 0.0, 0.0, 0.0]
+        self._summed = 0
 
     def _initialise(self, gps_en: tuple[float, float], pred_en: tuple[float, float]) -> None:
         # pred_en was computed with the current ψ; sum both until the baseline is long enough
         self._init_gps += gps_en
         self._init_pred += pred_en
-        if (np.hypot(*self._init_gps) >= self.config.init_baseline_m
-                and np.hypot(*self._init_pred) >= self.config.init_baseline_m):
+        baseline = max(self.config.init_baseline_m, self.config.learn_baseline_m)
+        if (np.hypot(*self._init_gps) >= baseline and np.hypot(*self._init_pred) >= baseline):
             offset = (math.atan2(self._init_gps[1], self._init_gps[0])
                       - math.atan2(self._init_pred[1], self._init_pred[0]))
             self.heading_rad = math.remainder(self.heading_rad + offset, math.tau)
@@ -106,3 +136,4 @@ class OdometryReference:
         self.heading_known = False
         self._init_gps = np.zeros(2)
         self._init_pred = np.zeros(2)
+        self._reset_sum()

@@ -8,7 +8,14 @@ from pathlib import Path
 
 from gpsguard.artifacts import bundled_path, load_model, save_calibration
 from gpsguard.core.predictor import DeadReckoningPredictor, Predictor
-from gpsguard_tools.calibrate import calibrate, clean_errors, consistency, gps_noise_m
+from gpsguard_tools.calibrate import (
+    calibrate,
+    clean_errors,
+    consistency,
+    gps_noise_m,
+    reference_baseline_m,
+    step_offsets,
+)
 from gpsguard_tools.progress import bar
 from gpsguard_tools.sessions import load_prepared
 
@@ -23,6 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     drives = load_prepared(args.sessions, args.quiet)
+    baseline = reference_baseline_m(drives)
     model_path = args.model or bundled_path("model.npz")
     predictors: list[Predictor] = [load_model(model_path), DeadReckoningPredictor()]
     sections = {}
@@ -31,13 +39,21 @@ def run(args: argparse.Namespace) -> int:
         for predictor in predictors:
             errors = []
             for drive in drives:
-                errors.append(clean_errors(drive, predictor))
+                errors.append(clean_errors(drive, predictor, baseline))
                 progress.update(1)
             errors_by_name[predictor.name] = errors
-            sections[predictor.name] = calibrate(errors, predictor)
+            sections[predictor.name] = calibrate(errors, predictor, baseline > 0)
+            if baseline > 0:
+                sections[predictor.name]["reference_baseline_m"] = baseline
     noise = gps_noise_m(errors_by_name["dead-reckoning"])
-    for name, errors in errors_by_name.items():
-        sections[name]["consistency"] = consistency(errors, noise)
+    for predictor in predictors:
+        errors = errors_by_name[predictor.name]
+        if "step_revert_s" in sections[predictor.name]:
+            # the horizons see what the daemon's monitor sees: fixes less the steps held
+            errors = [clean_errors(drive, predictor, baseline,
+                                   step_offsets(e, sections[predictor.name]))
+                      for drive, e in zip(drives, errors, strict=True)]
+        sections[predictor.name]["consistency"] = consistency(errors, noise, baseline > 0)
     document = {
         "sessions": [d.name for d in drives],
         "model": str(model_path.name),
@@ -51,7 +67,9 @@ def run(args: argparse.Namespace) -> int:
               f"(largest clean error {section['max_displacement_error_m']:.3f} m × margin "
               f"{section['margin_displacement']:.2f}), speed threshold "
               f"{section['speed_threshold_mps']:.2f} m/s; mu0 {section['mu0_m']:.4f} m, "
-              f"sigma0 {section['sigma0_m']:.4f} m, n0 {section['n0']}")
+              f"sigma0 {section['sigma0_m']:.4f} m, n0 {section['n0']}"
+              + (f"; {section['steps_found']} position steps jumped back within "
+                 f"{section['step_revert_s']:.1f} s" if "step_revert_s" in section else ""))
         c = section["consistency"]
         print(f"  consistency: gps noise {c['gps_noise_m']:.3f} m, {100 * c['distance_sigma']:.2f}"
               f" % of distance, residual yaw bias {math.degrees(c['bias_sigma_rps']):.4f} deg/s, "

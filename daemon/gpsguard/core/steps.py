@@ -1,0 +1,114 @@
+"""Position steps that jump back: a consumer receiver's multipath, held back before alarming.
+
+A consumer receiver in a street canyon locks on a reflection for a few seconds: the fix
+jumps by metres, then jumps back. Per epoch that is one displacement error of +J and,
+seconds later, one of about −J; both are far over the thresholds, and a per-epoch alarm
+would fire twice for what the receiver's own error explains. ``StepHold`` holds such a
+step back: the first epoch a displacement, speed or adaptive check flags (with no alarm
+up) starts a *hold* with jump J = that epoch's error vector (GPS − predicted). Then:
+
+- J then follows the position: every later epoch's error is added to it;
+- an epoch flagged with an error that cancels J, or the latest flagged step, (|e + J|
+  within the static displacement threshold) ends the hold: multipath, no alarm;
+- the ``max_steps``-th flagged epoch that cancels neither raises the alarm (a ramp — a
+  turn-by-turn, an overshoot, a small-bias — flags epoch after epoch; a jump with a
+  noise spike before or on top of it is two);
+- a hold that lasts ``revert_s`` without either is released without an alarm: a single
+  step that stays is an offset, and offsets are the consistency horizons' to judge (they
+  know the receiver's wandering error), from fixes before the step.
+
+While held the horizons judge the fix less J and no fix is remembered or learnt from.
+``revert_s`` is calibrated (``Calibration.step_revert_s``: the longest clean step that
+jumped back, with margin); 0 turns holding off (the hdd-like RTK data has no such steps).
+The calibration finds the steps by running this same class over the clean errors.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from gpsguard.core.detector import AttackType
+
+MAX_STEPS = 3
+"""Flagged epochs that do not cancel the hold, counting the first, that raise the alarm."""
+
+
+@dataclass(frozen=True)
+class StepOutcome:
+    """What one fix means for a held step."""
+
+    held: bool
+    """This fix's anomaly (or the per-epoch hold after a jump back) raises no alarm."""
+    jump_en: tuple[float, float] = (0.0, 0.0)
+    """The position offset held (m, east/north): the horizons judge the fix less it."""
+    raised: AttackType = AttackType.NONE
+    """The alarm to raise now (NONE: none)."""
+    jumped_back_after_s: float | None = None
+    """Set on the fix that cancelled a hold: how long the step lasted (s)."""
+
+
+@dataclass
+class _Hold:
+    t_s: float
+    offset_en: tuple[float, float]
+    """Σ of every error since the onset: the position offset held (m)."""
+    last_en: tuple[float, float]
+    """The error of the last flagged epoch: the latest step (m)."""
+    steps: int = 1
+
+
+def _cancels(error_en: tuple[float, float], step_en: tuple[float, float],
+             tolerance_m: float) -> bool:
+    return math.hypot(error_en[0] + step_en[0], error_en[1] + step_en[1]) <= tolerance_m
+
+
+class StepHold:
+    """The state machine of the module docstring, one ``judge`` per fix."""
+
+    def __init__(self, revert_s: float, tolerance_m: float, max_steps: int = MAX_STEPS) -> None:
+        self.revert_s = revert_s
+        self.tolerance_m = tolerance_m
+        self.max_steps = max_steps
+        self._hold: _Hold | None = None
+        self._after_jump_back = False
+
+    @property
+    def holding(self) -> bool:
+        return self._hold is not None
+
+    def reset(self) -> None:
+        """Forget a held step (an alarm is up, the GPS or the sensors were lost)."""
+        self._hold = None
+        self._after_jump_back = False
+
+    def judge(self, t_s: float, error_en: tuple[float, float], flagged: bool,
+              anomalous: bool, attack: AttackType) -> StepOutcome:
+        """``flagged``: a displacement, speed or adaptive check fired on this fix;
+        ``anomalous``: the per-epoch verdict (also its alarm hold) is an attack of type
+        ``attack``; ``error_en``: GPS − predicted displacement (m)."""
+        hold = self._hold
+        if hold is None:
+            if flagged:
+                self._hold, self._after_jump_back = _Hold(t_s, error_en, error_en), False
+                return StepOutcome(True, error_en)
+            if self._after_jump_back and anomalous:
+                return StepOutcome(True)  # the per-epoch alarm hold after a jump back
+            self._after_jump_back = False
+            return StepOutcome(False)
+        if flagged:
+            # back where it was before the hold, or the latest step undone
+            if (_cancels(error_en, hold.offset_en, self.tolerance_m)
+                    or _cancels(error_en, hold.last_en, self.tolerance_m)):
+                self._hold, self._after_jump_back = None, True
+                return StepOutcome(True, jumped_back_after_s=t_s - hold.t_s)
+            hold.steps += 1
+            if hold.steps >= self.max_steps:
+                self._hold = None
+                return StepOutcome(False, raised=attack)
+            hold.last_en = error_en
+        hold.offset_en = (hold.offset_en[0] + error_en[0], hold.offset_en[1] + error_en[1])
+        if not flagged and t_s - hold.t_s > self.revert_s + 1e-9:
+            self._hold = None  # it stayed: an offset, for the horizons
+            return StepOutcome(False)
+        return StepOutcome(True, hold.offset_en)
