@@ -46,11 +46,11 @@ table2: install
 	$(BIN)/gpsguard synth --out $(OUT)/table2/sessions --sessions 5 --minutes 20 --seed 0 --quiet
 	$(BIN)/gpsguard evaluate $(OUT)/table2/sessions --repeats 5 --seed 0 --report-dir $(OUT)/table2/report
 
+# Consumer sessions: evaluate picks the bundled model-consumer.npz and calibration-consumer.json.
 table2-consumer: install
 	$(BIN)/gpsguard synth --out $(OUT)/table2-consumer/sessions --sessions 5 --minutes 20 --seed 0 \
 		--profile consumer --quiet
 	$(BIN)/gpsguard evaluate $(OUT)/table2-consumer/sessions --repeats 5 --seed 0 \
-		--calibration daemon/gpsguard/data/calibration-consumer.json \
 		--report-dir $(OUT)/table2-consumer/report
 
 # The performance figures of docs/benchmarks.md, measured in one run (about 15 minutes;

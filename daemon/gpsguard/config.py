@@ -7,7 +7,8 @@ from being restarted in a loop. Validation goes as far as loading the DBC, the m
 the calibration, so a config that loads is one the daemon can run with.
 
 Relative paths are taken from the config file's folder; ``""`` for ``can.dbc``,
-``detector.model`` or ``detector.calibration`` means the file bundled with the package.
+``detector.model`` or ``detector.calibration`` means the file bundled with the package
+for ``detector.profile``.
 """
 
 from __future__ import annotations
@@ -24,7 +25,13 @@ import can
 import cantools
 from cantools.database.can import Database
 
-from gpsguard.artifacts import bundled_path, load_calibration, load_model
+from gpsguard.artifacts import (
+    BUNDLED_PROFILES,
+    DEFAULT_PROFILE,
+    bundled_path,
+    load_calibration,
+    load_model,
+)
 from gpsguard.core.detector import Calibration
 from gpsguard.core.predictor import MlpPredictor
 
@@ -153,6 +160,8 @@ class DetectorConfig:
     mode: str
     model: Path
     calibration: Path
+    profile: str = DEFAULT_PROFILE
+    """The receiver profile whose bundled model and calibration ``""`` stands for."""
 
 
 @dataclass(frozen=True)
@@ -380,9 +389,12 @@ def _output(t: _Table) -> OutputConfig:
 
 
 def _detector(t: _Table) -> DetectorConfig:
+    profile = t.choice("profile", tuple(BUNDLED_PROFILES), DEFAULT_PROFILE)
+    model, calibration = BUNDLED_PROFILES[profile]
     cfg = DetectorConfig(mode=t.choice("mode", DETECTOR_MODES, "gpsguard"),
-                         model=t.path("model", "", bundled="model.npz"),
-                         calibration=t.path("calibration", "", bundled="calibration.json"))
+                         model=t.path("model", "", bundled=model),
+                         calibration=t.path("calibration", "", bundled=calibration),
+                         profile=profile)
     t.done()
     return cfg
 

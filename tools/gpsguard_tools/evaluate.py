@@ -26,7 +26,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gpsguard.artifacts import (
-    bundled_path,
+    BUNDLED_PROFILES,
+    DEFAULT_PROFILE,
+    bundled_artifacts,
     load_calibration,
     load_calibration_document,
     load_consistency,
@@ -91,8 +93,9 @@ class Rows:
         self.cal_mlp = load_calibration(setup.calibration_path, self.mlp)
         self.cal_dr = load_calibration(setup.calibration_path, self.dr)
         self.consistency_mlp = load_consistency(setup.calibration_path, self.mlp)
-        # the method as published has no standstill check
-        self.cal_paper = replace(self.cal_mlp, standstill_threshold_m=math.inf)
+        # the method as published has no standstill check, no summed learning, no step hold
+        self.cal_paper = replace(self.cal_mlp, standstill_threshold_m=math.inf,
+                                 reference_baseline_m=0.0, step_revert_s=0.0)
         self.gps_noise_m = float(load_calibration_document(setup.calibration_path)
                                  .get("gps_noise_m", 0.05))
 
@@ -239,11 +242,28 @@ def evaluate(session_paths: Sequence[Path], setup: EvalSetup, jobs: int,
     return results, time.perf_counter() - start
 
 
+def bundled_profile(profile: str) -> str:
+    """The bundled profile whose model and calibration fit sessions of ``profile`` (from
+    their metadata; ``a,b`` for a mix): itself when bundled, else the default (hdd-like,
+    e.g. real HDD drives, which have no profile). A mix of bundled profiles is an error:
+    no one model and calibration fits both."""
+    names = set(profile.split(","))
+    known = names & set(BUNDLED_PROFILES)
+    if len(known) > 1:
+        raise SystemExit(f"gpsguard evaluate: sessions of several profiles ({profile}): "
+                         "evaluate them apart, or give --model and --calibration")
+    return known.pop() if known and len(names) == 1 else DEFAULT_PROFILE
+
+
 def default_setup(model: Path | None, calibration: Path | None, repeats: int, seed: int,
                   attack_kinds: Sequence[str] | None = None,
-                  drift_mps: float | None = None) -> EvalSetup:
-    model_path = model or bundled_path("model.npz")
-    calibration_path = calibration or bundled_path("calibration.json")
+                  drift_mps: float | None = None,
+                  profile: str = DEFAULT_PROFILE) -> EvalSetup:
+    """An evaluation with ``model`` and ``calibration``; either left None is the one
+    bundled for ``profile``."""
+    bundled_model, bundled_calibration = bundled_artifacts(profile)
+    model_path = model or bundled_model
+    calibration_path = calibration or bundled_calibration
     kinds = tuple(attack_kinds) if attack_kinds else attacks.ATTACK_KINDS
     return EvalSetup(model_path, calibration_path, kinds, repeats, seed, drift_mps)
 

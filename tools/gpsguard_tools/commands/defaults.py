@@ -1,8 +1,10 @@
 """gpsguard defaults: regenerate the bundled model and calibrations from documented seeds.
 
     synth hdd-like  11 × 20 min, seed 100  → train (200 epochs, seed 0) → model.npz
-    synth hdd-like   5 × 20 min, seed 200  → calibrate                  → calibration.json
-    synth consumer   5 × 20 min, seed 300  → calibrate                  → calibration-consumer.json
+    synth hdd-like   5 × 20 min, seed 200  → calibrate with model.npz   → calibration.json
+    synth consumer  11 × 20 min, seed 400  → train (200 epochs, seed 0) → model-consumer.npz
+    synth consumer   5 × 20 min, seed 300  → calibrate with model-consumer.npz
+                                                                        → calibration-consumer.json
 
 Training is deterministic (seeded, single-threaded torch on the CPU), so on the same torch
 build the model comes out bit-for-bit; the evaluation sessions (seeds 0–4) are never used.
@@ -14,14 +16,16 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from gpsguard.artifacts import bundled_path
+from gpsguard.artifacts import BUNDLED_PROFILES, bundled_path
 from gpsguard_tools.commands import calibrate as calibrate_cmd
 from gpsguard_tools.commands import synth as synth_cmd
 from gpsguard_tools.commands import train as train_cmd
 
-TRAIN = ("hdd-like", 11, 100)
-CALIBRATE = (("hdd-like", 5, 200, "calibration.json"),
-             ("consumer", 5, 300, "calibration-consumer.json"))
+PROFILES = (
+    # profile, (training sessions, seed), (calibration sessions, seed)
+    ("hdd-like", (11, 100), (5, 200)),
+    ("consumer", (11, 400), (5, 300)),
+)
 MINUTES = 20.0
 
 
@@ -39,16 +43,19 @@ def run(args: argparse.Namespace) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         work = args.work_dir or Path(tmp)
-        train_dir = _synth(work, *TRAIN, args.quiet)
-        model = out_dir / "model.npz"
-        train_cmd.run(argparse.Namespace(sessions=[train_dir], out=model, epochs=args.epochs,
-                                         samples=train_cmd.DEFAULT_SAMPLES, seed=0,
-                                         loss_plot=out_dir / "model.loss.png",
-                                         quiet=args.quiet))
-        for profile, sessions, seed, name in CALIBRATE:
-            cal_dir = _synth(work, profile, sessions, seed, args.quiet)
+        for profile, (n_train, train_seed), (n_cal, cal_seed) in PROFILES:
+            model_name, calibration_name = BUNDLED_PROFILES[profile]
+            model = out_dir / model_name
+            train_dir = _synth(work, profile, n_train, train_seed, args.quiet)
+            train_cmd.run(argparse.Namespace(sessions=[train_dir], out=model,
+                                             epochs=args.epochs,
+                                             samples=train_cmd.DEFAULT_SAMPLES, seed=0,
+                                             loss_plot=model.with_suffix(".loss.png"),
+                                             quiet=args.quiet))
+            cal_dir = _synth(work, profile, n_cal, cal_seed, args.quiet)
             calibrate_cmd.run(argparse.Namespace(sessions=[cal_dir], model=model,
-                                                 out=out_dir / name, quiet=args.quiet))
+                                                 out=out_dir / calibration_name,
+                                                 quiet=args.quiet))
     return 0
 
 

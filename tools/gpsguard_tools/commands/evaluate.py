@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from gpsguard_tools import attacks, hdd
-from gpsguard_tools.evaluate import default_jobs, default_setup, evaluate
+from gpsguard_tools.evaluate import bundled_profile, default_jobs, default_setup, evaluate
 from gpsguard_tools.progress import bar
 from gpsguard_tools.report import build_report, write_report
 
@@ -16,9 +16,11 @@ from gpsguard_tools.report import build_report, write_report
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("sessions", nargs="+", help="HDD sessions to attack (not used to train "
                         "or calibrate)")
-    parser.add_argument("--model", type=Path, default=None, help="MLP (default: bundled)")
+    parser.add_argument("--model", type=Path, default=None,
+                        help="MLP (default: the one bundled for the sessions' profile)")
     parser.add_argument("--calibration", type=Path, default=None,
-                        help="calibration file (default: bundled)")
+                        help="calibration file (default: the one bundled for the sessions' "
+                        "profile)")
     parser.add_argument("--profile", default=None,
                         help="profile name for the report (default: from the sessions)")
     parser.add_argument("--repeats", type=int, default=5, help="runs per session and attack")
@@ -37,12 +39,13 @@ def run(args: argparse.Namespace) -> int:
     sessions = hdd.list_sessions(args.sessions)
     if args.drift_mps is not None and not args.drift_mps > 0:
         raise SystemExit(f"gpsguard evaluate: --drift-mps must be positive, got {args.drift_mps}")
+    profile = args.profile or _profile_of(sessions)
     setup = default_setup(args.model, args.calibration, args.repeats, args.seed, args.attacks,
-                          args.drift_mps)
+                          args.drift_mps, bundled_profile(profile))
+    print(f"model {setup.model_path}, calibration {setup.calibration_path}")
     n_tasks = len(sessions) * (len(setup.attack_kinds) + 1)
     with bar(n_tasks, "evaluating", "task", args.quiet) as progress:
         results, seconds = evaluate(sessions, setup, args.jobs, lambda: progress.update(1))
-    profile = args.profile or _profile_of(sessions)
     command = "gpsguard " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     report = build_report(results, profile, [s.name for s in sessions], setup.attack_kinds,
                           seconds, {"repeats": args.repeats, "seed": args.seed, "jobs": args.jobs,
