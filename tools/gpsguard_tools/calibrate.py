@@ -36,7 +36,7 @@ from gpsguard.core.detector import AdaptiveDbscan, AttackType, Calibration
 from gpsguard.core.monitor import GpsFix
 from gpsguard.core.predictor import Predictor
 from gpsguard.core.reference import ReferenceConfig
-from gpsguard.core.steps import StepHold
+from gpsguard.core.steps import StepHold, step_tolerance_m
 from gpsguard_tools.calibrate_consistency import (
     ConsistencySamples,
     observing_calibration,
@@ -152,7 +152,7 @@ def find_steps(e: CleanErrors, cal: Calibration, tolerance_m: float | None = Non
     flagged = ((e.displacement_m > cal.displacement_threshold_m)
                | (e.speed_mps > cal.speed_threshold_mps)
                | (np.abs(e.displacement_m - cal.mu0_m) > eps))
-    hold = StepHold(STEP_SEARCH_S, tolerance_m or cal.displacement_threshold_m)
+    hold = StepHold(STEP_SEARCH_S, tolerance_m or step_tolerance_m(cal))
     steps: list[list[int]] = []
     inside: list[int] = []
     held: dict[int, tuple[float, float]] = {}
@@ -210,16 +210,15 @@ def calibrate(errors: Sequence[CleanErrors], predictor: Predictor,
     that jump back (the module docstring). ``receiver_errors`` False (a cm-level receiver,
     ``reference_baseline_m`` 0): no steps are looked for, the thresholds cover everything."""
     steps: list[list[list[int]]] = [[] for _ in errors]
-    for iteration in range(STEP_ITERATIONS if receiver_errors else 1):
+    for _ in range(STEP_ITERATIONS if receiver_errors else 1):
         section = _thresholds([_without_steps(e, s) for e, s in zip(errors, steps, strict=True)],
                               predictor)
         cal = calibration_from_section(section)
-        # the first round's displacement threshold still covers the jumps themselves: judge
-        # "jumped back" against the adaptive check's bound instead
-        tolerance = cal.mu0_m + cal.epsilon_sigmas * cal.sigma0_m if iteration == 0 else None
         if not receiver_errors:
             break
-        found = [find_steps(e, cal, tolerance) for e in errors]
+        # (the first round's displacement threshold still covers the jumps themselves; the
+        # clean bound is then the adaptive check's, ``step_tolerance_m``)
+        found = [find_steps(e, cal) for e in errors]
         if found == steps:
             break
         steps = found

@@ -34,7 +34,7 @@ from gpsguard.core.consistency import (
 from gpsguard.core.detector import AttackType, Decision, Detector, Errors
 from gpsguard.core.motion import EpochMotion
 from gpsguard.core.reference import OdometryReference, ReferenceConfig
-from gpsguard.core.steps import StepHold
+from gpsguard.core.steps import StepHold, step_tolerance_m
 
 
 @dataclass(frozen=True)
@@ -168,7 +168,7 @@ class Monitor:
         self._pending_s = 0.0
         self._pending_speed_sum = 0.0
         cal = detector.calibration
-        self._steps = (StepHold(cal.step_revert_s, cal.displacement_threshold_m)
+        self._steps = (StepHold(cal.step_revert_s, step_tolerance_m(cal))
                        if self.consistency is not None and cal.step_revert_s > 0 else None)
 
     def update(self, motion: EpochMotion, body_disp_m: NDArray[np.float64],

@@ -8,8 +8,10 @@ step back: the first epoch a displacement, speed or adaptive check flags (with n
 up) starts a *hold* with jump J = that epoch's error vector (GPS − predicted). Then:
 
 - J then follows the position: every later epoch's error is added to it;
-- an epoch flagged with an error that cancels J, or the latest flagged step, (|e + J|
-  within the static displacement threshold) ends the hold: multipath, no alarm;
+- an epoch flagged with an error that cancels J, or the latest flagged step, ends the
+  hold: multipath, no alarm. Cancelling: the step was beyond the clean bound, and
+  |e + step| is within it — the clean bound being the smaller of the static displacement
+  threshold and the adaptive check's μ0 + ε0 (an error that would pass both checks);
 - the ``max_steps``-th flagged epoch that cancels neither raises the alarm (a ramp — a
   turn-by-turn, an overshoot, a small-bias — flags epoch after epoch; a jump with a
   noise spike before or on top of it is two);
@@ -28,10 +30,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from gpsguard.core.detector import AttackType
+from gpsguard.core.detector import AttackType, Calibration
 
 MAX_STEPS = 3
 """Flagged epochs that do not cancel the hold, counting the first, that raise the alarm."""
+
+
+def step_tolerance_m(cal: Calibration) -> float:
+    """The clean bound a jump back must return within (the module docstring)."""
+    return min(cal.displacement_threshold_m, cal.mu0_m + cal.epsilon_sigmas * cal.sigma0_m)
 
 
 @dataclass(frozen=True)
@@ -60,7 +67,9 @@ class _Hold:
 
 def _cancels(error_en: tuple[float, float], step_en: tuple[float, float],
              tolerance_m: float) -> bool:
-    return math.hypot(error_en[0] + step_en[0], error_en[1] + step_en[1]) <= tolerance_m
+    """``error_en`` undoes ``step_en``: a step beyond the tolerance, and back within it."""
+    return (math.hypot(*step_en) > tolerance_m
+            and math.hypot(error_en[0] + step_en[0], error_en[1] + step_en[1]) <= tolerance_m)
 
 
 class StepHold:
