@@ -199,3 +199,11 @@ def test_the_daemon_config_selects_the_consumer_files(tmp_path: Path) -> None:
         load_config(path)
     assert info.value.key == "detector.profile"
     assert set(BUNDLED_PROFILES) == {"hdd-like", "consumer"}
+
+
+def test_only_a_step_beyond_the_clean_bound_can_jump_back() -> None:
+    """Two small flagged errors in a row are not a jump and its return."""
+    hold = StepHold(revert_s=5.0, tolerance_m=2.0)
+    hold.judge(1.0, (1.5, 0.0), True, True, AttackType.SMALL_BIAS)
+    out = hold.judge(1.1, (0.2, 0.3), True, True, AttackType.SMALL_BIAS)
+    assert out.jumped_back_after_s is None and hold.holding
