@@ -49,6 +49,13 @@ class Calibration:
     standstill_motion_threshold_m: float = math.inf
     """Largest distance a standing car's fixes move over ``MonitorConfig``'s motion window
     (inf: check off). A speedometer at 0 allows only a crawl below its zero cut-off."""
+    reference_baseline_m: float = 0.0
+    """The heading/scale references learn from clean GPS displacement summed to this
+    length (``ReferenceConfig.learn_baseline_m``); 0 = epoch by epoch (cm-level fixes)."""
+    step_revert_s: float = 0.0
+    """Longest a clean position step took to jump back (a multipath jump of a consumer
+    receiver), with margin; 0 = every step is an alarm at once (none seen in calibration).
+    See ``Monitor``: the latched monitor holds a step's alarm back this long."""
 
 
 class AdaptiveDbscan:
