@@ -230,6 +230,7 @@ class ConsistencyCheck:
         self._times: list[float] = []
         self._cusum = [0.0] * len(calibration.horizons)
         self._longest_s = max((h.horizon_s for h in calibration.horizons), default=0.0)
+        self._by_length = sorted(calibration.horizons, key=lambda h: h.horizon_s)
         self._dr = [0.0, 0.0]
         self._distance_m = 0.0
         self._distance_time = 0.0
@@ -292,9 +293,10 @@ class ConsistencyCheck:
             dr = (self._dr[0] - a.dr_east_m, self._dr[1] - a.dr_north_m)
             r = math.hypot(gps[0] - dr[0], gps[1] - dr[1])
             age = t_s - a.t_s
-            z_threshold = max((h for h in self.calibration.horizons
-                               if h.horizon_s <= age + 1e-6),
-                              key=lambda h: h.horizon_s, default=lim).z_threshold
+            z_threshold = lim.z_threshold
+            for h in self._by_length:  # the longest horizon not older than that fix
+                if h.horizon_s <= age + 1e-6:
+                    z_threshold = h.z_threshold
             d = self._distance_m - a.distance_m
             lever = (self._distance_time - a.distance_time_m_s) - a.clock_s * d
             sigma = model.sigma_m(d, lever, age)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -191,7 +192,11 @@ class Monitor:
         self.reference.advance(motion.heading_change_rad, motion.duration_s, motion.stationary)
         self._pending_en[0] += pred[0]
         self._pending_en[1] += pred[1]
-        self._pending_distance_m += float(np.hypot(body_disp_m[:, 0], body_disp_m[:, 1]).sum())
+        if body_disp_m.shape[0] == 1:  # numpy's scalar hypot: the array path's result, cheaper
+            self._pending_distance_m += float(np.hypot(body_disp_m[0, 0], body_disp_m[0, 1]))
+        else:
+            self._pending_distance_m += float(np.hypot(body_disp_m[:, 0],
+                                                       body_disp_m[:, 1]).sum())
         self._pending_s += motion.duration_s
         self._pending_speed_sum += motion.speed_mps * motion.duration_s
         if self.consistency is not None:
@@ -350,9 +355,9 @@ class Monitor:
                    and result.score < cfg.trust_fraction)
         self.consistency.on_fix(fix.t_s, fix.east_m, fix.north_m, clean, trusted,
                                 self.config.max_gap_s)
-        return replace(_with_consistency(verdict, self._alarm, result,
-                                         cleared or self.take_clear_reason()),
-                       step_held=held and self._alarm is AttackType.NONE)
+        return _with_consistency(verdict, self._alarm, result,
+                                 cleared or self.take_clear_reason(),
+                                 held and self._alarm is AttackType.NONE)
 
     def _hold_step(self, fix: GpsFix, verdict: Verdict,
                    decision: Decision) -> tuple[bool, tuple[float, float], AttackType]:
@@ -500,10 +505,21 @@ def _drift_type(v: Verdict, result: ConsistencyResult) -> AttackType:
 
 
 def _with_consistency(v: Verdict, latched: AttackType, result: ConsistencyResult,
-                      cleared: str | None) -> Verdict:
-    return replace(v, latched=latched, consistency_score=result.score,
+                      cleared: str | None, step_held: bool) -> Verdict:
+    return _evolve(v, latched=latched, consistency_score=result.score,
                    consistency_residual_m=result.residual_m,
-                   consistency_horizon_s=result.horizon_s, cleared=cleared)
+                   consistency_horizon_s=result.horizon_s, cleared=cleared, step_held=step_held)
+
+
+def _evolve(v: Verdict, **changes: Any) -> Verdict:
+    """``dataclasses.replace(v, **changes)`` without its per-call field introspection and
+    re-validation (it was a sixth of the core loop's time): a copy of ``v``'s fields with
+    ``changes`` over them. Only for fields ``Verdict`` has (``tests/test_detector.py``)."""
+    new = object.__new__(Verdict)
+    fields = new.__dict__
+    fields.update(v.__dict__)
+    fields.update(changes)
+    return new
 
 
 def _verdict(t_s: float, attack: AttackType, score: float, d: Decision, e: Errors,
