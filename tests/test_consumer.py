@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_consistency import straight_drive  # east at 10 m/s, 10 Hz fixes + an offset
 
 from gpsguard.artifacts import (
     BUNDLED_PROFILES,
@@ -23,9 +24,7 @@ from gpsguard.artifacts import (
 from gpsguard.config import ConfigError, load_config
 from gpsguard.core.consistency import ConsistencyCalibration, ErrorModel, HorizonLimits
 from gpsguard.core.detector import AttackType, Calibration, Detector
-from gpsguard.core.monitor import GPSGUARD_LATCHED, GpsFix, Monitor, Verdict
-from gpsguard.core.motion import MotionFrontEnd
-from gpsguard.core.predictor import DeadReckoningPredictor
+from gpsguard.core.monitor import GPSGUARD_LATCHED, Monitor
 from gpsguard.core.reference import OdometryReference, ReferenceConfig
 from gpsguard.core.steps import StepHold
 from gpsguard_tools.calibrate_consistency import ConsistencySamples, fit_error_model
@@ -34,7 +33,6 @@ from gpsguard_tools.evaluate import bundled_profile, default_setup
 from gpsguard_tools.hdd import write_drive
 from gpsguard_tools.synth import synthesize_drive
 
-SPEED_MPS = 10.0
 CONSUMER = Calibration(displacement_threshold_m=2.8, speed_threshold_mps=27.0, mu0_m=0.55,
                        sigma0_m=0.31, n0=50_000, standstill_threshold_m=9.5,
                        step_revert_s=5.9)
@@ -43,23 +41,6 @@ LIMITS = ConsistencyCalibration(
     ErrorModel(gps_noise_m=0.3, distance_sigma=0.01, bias_sigma_rps=1e-4,
                track_distance_sigma=0.01, markov_sigma_m=1.0, markov_tau_s=60.0),
     (HorizonLimits(10.0, 4.0, 3.6, 30.0), HorizonLimits(60.0, 4.0, 3.6, 30.0)))
-
-
-def straight_drive(monitor: Monitor, seconds: float,
-                   offset: Callable[[float], tuple[float, float]]) -> list[Verdict]:
-    """East at 10 m/s, 10 Hz fixes on a perfect GPS plus ``offset(t)``."""
-    fe, dr = MotionFrontEnd(), DeadReckoningPredictor()
-    speed, yaw = np.full(10, SPEED_MPS), np.zeros(10)
-    verdicts = []
-    for k in range(1, int(seconds * 10) + 1):
-        t = 0.1 * k
-        motion = fe.process(speed, yaw)
-        oe, on = offset(t)
-        v = monitor.update(motion, dr.predict_body(motion.features),
-                           GpsFix(t, SPEED_MPS * t + oe, on))
-        if v is not None:
-            verdicts.append(v)
-    return verdicts
 
 
 def jump(start_s: float, seconds: float, east_m: float, north_m: float
