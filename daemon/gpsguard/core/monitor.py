@@ -81,8 +81,9 @@ class Verdict:
     cleared: str | None = None
     """Set on the fix that cleared a latched alarm: why it cleared."""
     step_held: bool = False
-    """A position step is held back as a possible multipath jump (see ``Monitor``): the
-    per-epoch verdict stands, but it raises no alarm unless the step stays."""
+    """The alarm is held back (see ``Monitor``): a position step that may be a multipath
+    jump, or a marginal first anomaly awaiting a second flagged epoch. The per-epoch
+    verdict stands, but it raises no alarm unless the step stays or the anomaly goes on."""
 
     @property
     def anomalous(self) -> bool:
@@ -123,6 +124,12 @@ class MonitorConfig:
     so that with coarse thresholds (metres, a consumer receiver) a hold still clears."""
     consistency: ConsistencyConfig | None = None
     """Multi-horizon consistency and alarm latching; None = off (per-epoch checks only)."""
+    confirm_score: float = 0.0
+    """With consistency on: a first per-epoch anomaly scoring below this raises the alarm
+    only once a second epoch is flagged within the alarm hold (``hold_clear_epochs``). GPS
+    noise at the edge of a threshold flags one epoch alone; an attack goes on. 0 = every
+    anomaly alarms at once. Not used with the multipath step hold, which confirms every
+    step its own way."""
 
 
 PAPER = MonitorConfig()
@@ -132,8 +139,13 @@ GPSGUARD_EPOCH = MonitorConfig(hold_clear_epochs=3)
 under attack, and the GPS must agree again before the alarm clears); no consistency."""
 MOVING_MPS = 0.5
 """Below this a speed shows no motion (as ``Calibration.moving_speed_mps``)."""
-GPSGUARD_LATCHED = MonitorConfig(hold_clear_epochs=3, consistency=ConsistencyConfig())
-"""GPSGUARD_EPOCH plus the multi-horizon consistency check and alarm latching."""
+CONFIRM_SCORE = 1.5
+"""gpsguard's ``confirm_score``: half as far again past the threshold as the threshold
+itself is from the clean mean; docs/detector.md, "Marginal onsets"."""
+GPSGUARD_LATCHED = MonitorConfig(hold_clear_epochs=3, consistency=ConsistencyConfig(),
+                                 confirm_score=CONFIRM_SCORE)
+"""GPSGUARD_EPOCH plus the multi-horizon consistency check, alarm latching and the
+confirmation of marginal onsets."""
 GPSGUARD = GPSGUARD_LATCHED
 """gpsguard's default (the daemon, the demo, the ``gpsguard`` row of evaluate)."""
 
@@ -184,6 +196,8 @@ class Monitor:
         cal = detector.calibration
         self._steps = (StepHold(cal.step_revert_s, step_tolerance_m(cal))
                        if self.consistency is not None and cal.step_revert_s > 0 else None)
+        self._unconfirmed = False
+        """A marginal first anomaly waits for a second flagged epoch (``confirm_score``)."""
 
     def update(self, motion: EpochMotion, body_disp_m: NDArray[np.float64],
                fix: GpsFix | None) -> Verdict | None:
@@ -253,6 +267,7 @@ class Monitor:
         self.consistency.reset()
         if self._steps is not None:
             self._steps.reset()
+        self._unconfirmed = False
         if self._alarm is not AttackType.NONE:
             self._alarm = AttackType.NONE
             self._dropped = reason
@@ -308,6 +323,8 @@ class Monitor:
         assert self.consistency is not None and self.config.consistency is not None
         cfg = self.config.consistency
         held, jump, raised = self._hold_step(fix, verdict, decision)
+        if self._steps is None:
+            held = self._await_confirmation(verdict, decision)
         result = self.consistency.judge(fix.t_s, fix.east_m - jump[0], fix.north_m - jump[1])
         self.last_consistency = result
         cleared = None
@@ -374,6 +391,22 @@ class Monitor:
         out = self._steps.judge(fix.t_s, err, decision.by_motion, verdict.anomalous,
                                 verdict.attack)
         return out.held, out.jump_en, out.raised
+
+    def _await_confirmation(self, verdict: Verdict, decision: Decision) -> bool:
+        """Whether this fix's anomaly is held back as an unconfirmed marginal onset: the
+        first flagged epoch (no alarm up) scored below ``confirm_score``, and no second
+        epoch has been flagged while the per-epoch hold still carries it."""
+        if (self.config.confirm_score <= 0.0 or self._alarm is not AttackType.NONE
+                or not verdict.anomalous):
+            self._unconfirmed = False  # nothing held, or the hold ran out on calm epochs
+            return False
+        if not decision.anomalous:
+            return self._unconfirmed  # the hold bridging calm epochs after the onset
+        if self._unconfirmed:
+            self._unconfirmed = False  # a second flagged epoch: the anomaly goes on
+            return False
+        self._unconfirmed = decision.score < self.config.confirm_score
+        return self._unconfirmed
 
     def _stepped(self, gps: tuple[float, float]) -> bool:
         """The GPS displacement jumped from the previous fix's: no car accelerates like
