@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import logging
 import queue
 import threading
 from typing import Any
@@ -10,7 +11,7 @@ from typing import Any
 import can
 import pytest
 
-from gpsguard.runtime.can_link import Backoff, CanLink, controller_errors
+from gpsguard.runtime.can_link import SOCKETCAN_LOGGER, Backoff, CanLink, controller_errors
 
 FAST = Backoff(first_s=0.001, max_s=0.004)
 TIMEOUT_S = 10.0
@@ -90,13 +91,42 @@ def test_a_vanished_interface_closes_the_bus_and_frames_come_from_a_fresh_one() 
     link, got, events = run_link(first, opener, 5)
     link.stop()
     assert got == [b"old"] * 3 + [b"new"] * 2
-    assert [kind for kind, _ in events] == ["can_error", "can_reopened", "can_recovered"]
+    assert [kind for kind, _ in events] == ["can_error", "can_reopen_failed", "can_reopened",
+                                            "can_recovered"]
     assert events[0][1] is gone
-    attempts, outage_s = events[1][1]
+    assert "No such device" in str(events[1][1])
+    attempts, outage_s = events[2][1]
     assert attempts == 3 and outage_s >= 0.0  # two failed opens (no such device), then one
     assert first.closed.is_set()
     assert link.bus is fresh and fresh.closed.is_set()  # the link shuts what it opened
-    assert link.reopens == 1
+    assert link.reopens == 1 and link.reopen_failures == 2
+
+
+def test_failed_reopens_stay_out_of_the_log_and_are_reported_once(
+        caplog: pytest.LogCaptureFixture) -> None:
+    socketcan_log = logging.getLogger(SOCKETCAN_LOGGER)
+
+    class LoggingOpener(Opener):
+        """Logs each failure at ERROR, as python-can's socketcan bus does."""
+
+        def __call__(self) -> can.BusABC:
+            if self.calls < self.failures:
+                socketcan_log.error("Could not access SocketCAN device vcan0 (No such device)")
+            return super().__call__()
+
+    gone = can.CanOperationError("Error receiving: No such device", errno.ENODEV)
+    first, fresh = FakeBus("old", 1, gone), FakeBus("new", 2)
+    with caplog.at_level(logging.DEBUG):
+        link, got, events = run_link(first, LoggingOpener(4, fresh), 3)
+        link.stop()
+        assert [kind for kind, _ in events] == ["can_error", "can_reopen_failed", "can_reopened",
+                                                "can_recovered"]
+        assert link.reopen_failures == 4
+        assert not [r for r in caplog.records if r.name == SOCKETCAN_LOGGER]
+        # only the link's own opens were quiet: the filter is gone, other records pass
+        socketcan_log.error("Could not set local loopback flag")
+    assert [r.getMessage() for r in caplog.records if r.name == SOCKETCAN_LOGGER] == [
+        "Could not set local loopback flag"]
 
 
 def test_a_link_down_keeps_the_socket_which_receives_again_once_the_link_is_up() -> None:
@@ -129,8 +159,9 @@ def test_one_outage_is_reported_once_however_often_it_fails() -> None:
     link, got, events = run_link(first, Opener(3, fresh), 3)
     link.stop()
     assert got == [b"old", b"new", b"new"]
-    assert [kind for kind, _ in events] == ["can_error", "can_reopened", "can_recovered"]
-    assert events[1][1][0] == 4
+    assert [kind for kind, _ in events] == ["can_error", "can_reopen_failed", "can_reopened",
+                                            "can_recovered"]
+    assert events[2][1][0] == 4
 
 
 def test_sends_go_to_the_current_bus() -> None:

@@ -247,6 +247,10 @@ def test_link_down_and_an_unplugged_interface_are_reopened_and_recover(faults: F
     # its socket (it receives again once up), the unplugged interface needs a new one
     assert log.count("CAN receive failed") == 2, log[-3000:]
     assert log.count("CAN bus reopened") == 1, log[-3000:]
+    # the unplugged interface failed to reopen for a while: said once, and python-can's own
+    # ERROR line for each failed open stays out of the journal
+    assert log.count("CAN bus could not be reopened") == 1, log[-3000:]
+    assert "Could not access SocketCAN device" not in log, log[-3000:]
     # recovered when the frames are back, not at the frames queued before the link went down
     recovered_s = [float(x) for x in re.findall(r"CAN receive recovered after ([\d.]+) s", log)]
     assert len(recovered_s) == 2, log[-3000:]

@@ -14,8 +14,13 @@ deleted). The two need different handling:
 
 An outage lasts from the first error to the first frame received after it that is not
 left over from before it. The daemon hears of it through ``on_event``: ``("can_error",
-exc)`` once, at its first error, ``("can_reopened", (attempts, seconds))`` each time a
-fresh bus could be opened, ``("can_recovered", seconds)`` at its end.
+exc)`` once, at its first error, ``("can_reopen_failed", exc)`` once, at its first failed
+reopen, ``("can_reopened", (attempts, seconds))`` each time a fresh bus could be opened,
+``("can_recovered", seconds)`` at its end. python-can's socketcan bus logs every failed
+open at ERROR ("Could not access SocketCAN device"): with an adapter unplugged that was a
+line every 2 s in the journal. The link's own reopen attempts are kept out of that log
+(``_QuietOpen``); the daemon reports the outage once, the first failed reopen once, and
+the recovery.
 
 Error frames (bus-off, error-passive) are not receive errors: the controller reports them
 as frames and they reach the daemon like any other (``controller_errors`` reads them).
@@ -25,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -49,6 +55,10 @@ CAN_ERR_CRTL_TX_PASSIVE = 0x20
 CAN_ERR_CRTL_ACTIVE = 0x40
 
 
+SOCKETCAN_LOGGER = "can.interfaces.socketcan.socketcan"
+"""python-can's socketcan bus logs failed opens here (``logging.getLogger(__name__)``)."""
+
+
 CAN_BACKOFF = Backoff(first_s=BACKOFF_FIRST_S, max_s=BACKOFF_MAX_S)
 """Reopening the CAN bus, in real seconds: 0.1 s doubling to 2 s."""
 
@@ -65,6 +75,8 @@ class CanLink:
         self.on_event = on_event
         self.backoff = backoff
         self.reopens = 0
+        self.reopen_failures = 0
+        """Fresh buses that could not be opened, over all outages."""
         self._outage_s: float | None = None
         """When the current outage began (monotonic s); None while frames flow."""
         self._attempt = 0
@@ -132,8 +144,12 @@ class CanLink:
             if self._stop.wait(self.backoff.delay_s(self._attempt - 1)):
                 return
             try:
-                fresh = self.open_bus()
-            except (can.CanError, OSError, ValueError):
+                with _QuietOpen():
+                    fresh = self.open_bus()
+            except (can.CanError, OSError, ValueError) as exc:
+                self.reopen_failures += 1
+                if self._attempt == 1:
+                    self.on_event("can_reopen_failed", exc)
                 continue
             with self._lock:
                 old, self.bus = self.bus, fresh
@@ -142,6 +158,24 @@ class CanLink:
             self.reopens += 1
             self.on_event("can_reopened", (self._attempt, time.monotonic() - self._outage_s))
             return
+
+
+class _QuietOpen(logging.Filter):
+    """While the link opens a fresh bus: python-can's socketcan records from this thread are
+    dropped (the link reports the failure itself, once per outage); other threads' pass."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._thread = threading.get_ident()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.thread != self._thread
+
+    def __enter__(self) -> None:
+        logging.getLogger(SOCKETCAN_LOGGER).addFilter(self)
+
+    def __exit__(self, *exc: object) -> None:
+        logging.getLogger(SOCKETCAN_LOGGER).removeFilter(self)
 
 
 def _errno(exc: Exception) -> int | None:

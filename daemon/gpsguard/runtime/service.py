@@ -233,6 +233,9 @@ class Daemon:
         elif kind == "can_recovered":
             log.warning("CAN receive recovered after %.1f s", item)
             self._can_failing = False
+        elif kind == "can_reopen_failed":
+            log.warning("CAN bus could not be reopened: %s; retrying every %g s at most",
+                        item, self.link.backoff.max_s)
         elif kind == "can_reopened":
             self._count("can_reopens")
             attempts, outage_s = item
