@@ -9,8 +9,6 @@ import socket
 import stat
 import subprocess
 import sys
-import tty
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -102,15 +100,6 @@ def test_the_scan_finds_what_it_looks_for(tmp_path: Path, monkeypatch: pytest.Mo
 
 
 # ---- a running daemon's open sockets ---------------------------------------------------------
-
-@pytest.fixture
-def pty_path() -> Iterator[str]:
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    yield os.ttyname(slave)
-    os.close(master)
-    os.close(slave)
-
 
 def socket_inodes(pid: int) -> set[str]:
     inodes = set()

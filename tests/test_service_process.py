@@ -8,7 +8,6 @@ import socket
 import subprocess
 import sys
 import time
-import tty
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -27,15 +26,6 @@ dir = "{tmp}/log"
 [state]
 dir = "{tmp}/state"
 """
-
-
-@pytest.fixture
-def pty_path() -> Iterator[str]:
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    yield os.ttyname(slave)
-    os.close(master)
-    os.close(slave)
 
 
 @pytest.fixture
