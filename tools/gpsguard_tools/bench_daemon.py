@@ -32,7 +32,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from gpsguard_tools.bench_proc import memory_mb
+from gpsguard_tools.bench_proc import memory_mb, patched
 
 WARMUP_S = 5.0
 """Skipped at the start: the NMEA reader learns the sentence set, the clock trackers settle."""
@@ -112,15 +112,11 @@ def _instrumented(probe: _Probe, stamp_epochs: bool = True) -> Iterator[None]:
         probe.sent.append((msg.arbitration_id, self.clock.monotonic()))
         original["_send"](self, msg)
 
-    wrapped = {"run": run, "_on_epoch": on_epoch, "_process": process,
-               "_on_verdict": on_verdict, "_send": send} if stamp_epochs else {"run": run}
-    for name, method in wrapped.items():
-        setattr(Daemon, name, method)
-    try:
+    wrapped: dict[str, Callable[..., Any]] = {"run": run}
+    if stamp_epochs:
+        wrapped.update(_on_epoch=on_epoch, _process=process, _on_verdict=on_verdict, _send=send)
+    with patched(Daemon, wrapped):
         yield
-    finally:
-        for name, method in original.items():
-            setattr(Daemon, name, method)
 
 
 def _percentiles_ms(seconds: list[float]) -> dict[str, float | int | None]:

@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import os
 import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 
 def memory_mb(pid: int | str = "self") -> dict[str, float]:
@@ -94,3 +97,17 @@ class TreeMemory:
             self.peak_total_pss_mb = max(self.peak_total_pss_mb, sum(pss_mb(p) for p in tree))
             if self._stop.wait(self.period_s):
                 return
+
+
+@contextmanager
+def patched(cls: type, methods: dict[str, Callable[..., Any]]) -> Iterator[None]:
+    """``cls``'s methods named in ``methods`` replaced by them, in this process only (a
+    bench's instrumented child); the originals are put back on exit."""
+    original = {name: getattr(cls, name) for name in methods}
+    for name, method in methods.items():
+        setattr(cls, name, method)
+    try:
+        yield
+    finally:
+        for name, method in original.items():
+            setattr(cls, name, method)

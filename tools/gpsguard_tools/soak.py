@@ -37,7 +37,7 @@ import numpy as np
 
 from gpsguard.frames import CounterChecker, FrameCodec
 from gpsguard.runtime.clock import ScaledClock
-from gpsguard_tools.bench_proc import memory_mb
+from gpsguard_tools.bench_proc import memory_mb, patched
 from gpsguard_tools.demo import AlertCapture
 
 BLOCK_MIN = 10.0
@@ -133,13 +133,8 @@ def _metered(meter: _Meter, start_s: float) -> Iterator[None]:
         meter.frames_handled += 1
         original["_on_can"](self, msg, receipt_s)
 
-    for name, method in (("run", run), ("_process", process), ("_on_can", on_can)):
-        setattr(Daemon, name, method)
-    try:
+    with patched(Daemon, {"run": run, "_process": process, "_on_can": on_can}):
         yield
-    finally:
-        for name, method in original.items():
-            setattr(Daemon, name, method)
 
 
 def soak(minutes: float, speed: float, seed: int, out: Path, sample_s: float = 10.0,
