@@ -151,7 +151,8 @@ def calibration_from_dict(section: dict[str, Any], where: str) -> Calibration:
                 "standstill_threshold_m", "standstill_motion_threshold_m"):
         if not getattr(cal, key) > 0:
             raise CalibrationFileError(f"{where}.{key}: must be positive")
-    for key in ("mu0_m", "moving_speed_mps", "step_revert_s", "reference_baseline_m"):
+    for key in ("mu0_m", "moving_speed_mps", "step_revert_s", "reference_baseline_m",
+                "reference_noise_m", "reference_wander_m2_s"):
         if getattr(cal, key) < 0:
             raise CalibrationFileError(f"{where}.{key}: must not be negative")
     return cal
@@ -195,7 +196,9 @@ def consistency_from_dict(section: Any, where: str) -> ConsistencyCalibration:
         markov_sigma_m=(_number(section, "markov_sigma_m", where)
                         if "markov_sigma_m" in section else 0.0),
         markov_tau_s=(_number(section, "markov_tau_s", where)
-                      if "markov_tau_s" in section else 0.0))
+                      if "markov_tau_s" in section else 0.0),
+        gap_sigma_factor=(_number(section, "gap_sigma_factor", where, positive=True)
+                          if "gap_sigma_factor" in section else 1.0))
     horizons = section.get("horizons")
     if not isinstance(horizons, list) or not horizons:
         raise CalibrationFileError(f"{where}.horizons: must be a non-empty list")

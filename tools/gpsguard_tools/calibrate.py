@@ -41,7 +41,13 @@ from gpsguard_tools.calibrate_consistency import (
     ConsistencySamples,
     observing_calibration,
 )
-from gpsguard_tools.prepare import PreparedDrive, epoch_fixes, monitor_verdicts, predict_bodies
+from gpsguard_tools.prepare import (
+    EPOCH_S,
+    PreparedDrive,
+    epoch_fixes,
+    monitor_verdicts,
+    predict_bodies,
+)
 from gpsguard_tools.train import observing_monitor
 
 MIN_MARGIN = 1.2
@@ -72,6 +78,37 @@ def reference_baseline_m(drives: Sequence[PreparedDrive]) -> float:
     return baseline if baseline > ReferenceConfig().init_baseline_m else 0.0
 
 
+WANDER_LAG_S = 5.0
+"""The receiver's wandering error is measured from standstill fixes this far apart."""
+
+
+def receiver_error(drives: Sequence[PreparedDrive]) -> tuple[float, float]:
+    """(``Calibration.reference_noise_m``, ``reference_wander_m2_s``) of these drives'
+    receiver, from standstill fixes: the per-axis σ of the displacement between two
+    consecutive fixes, and how much the variance of the displacement between fixes
+    ``WANDER_LAG_S`` apart exceeds it, per second (a wandering error's 2σ²/τ; the crawl
+    at the ends of a standstill adds to it, so it errs on the large side)."""
+    short: list[float] = []
+    long: list[float] = []
+    for d in drives:
+        fixes = epoch_fixes(d, d.gps_east_m, d.gps_north_m)
+        still = [f if f is not None and m is not None and m.stationary else None
+                 for f, m in zip(fixes, d.motions, strict=True)]
+        for k in range(1, len(still)):
+            b = still[k]
+            if b is None:
+                continue
+            for lag, out in ((1, short), (round(WANDER_LAG_S / EPOCH_S), long)):
+                a = still[k - lag] if k >= lag else None
+                if a is not None and all(still[j] is not None for j in range(k - lag, k)):
+                    out += [b.east_m - a.east_m, b.north_m - a.north_m]
+    if len(short) <= 10 or len(long) <= 10:
+        return 0.0, 0.0
+    noise = float(np.std(short))
+    lag_s = round(WANDER_LAG_S / EPOCH_S) * EPOCH_S - EPOCH_S
+    return noise, max(0.0, (float(np.var(long)) - noise ** 2) / lag_s)
+
+
 @dataclass
 class CleanErrors:
     """Per-epoch errors of one clean drive, as the monitor saw them."""
@@ -98,11 +135,13 @@ class CleanErrors:
 
 def clean_errors(drive: PreparedDrive, predictor: Predictor,
                  reference_baseline_m: float = 0.0,
-                 held: dict[int, tuple[float, float]] | None = None) -> CleanErrors:
+                 held: dict[int, tuple[float, float]] | None = None,
+                 receiver: tuple[float, float] = (0.0, 0.0)) -> CleanErrors:
     """Run an observing monitor over a clean drive and keep its errors. ``held``: epoch →
     the offset of a position step held there (``step_offsets``), taken off those fixes, as
-    the daemon's horizons take it off (the consistency residuals without the multipath)."""
-    monitor = observing_monitor(observing_calibration(), reference_baseline_m)
+    the daemon's horizons take it off (the consistency residuals without the multipath).
+    ``receiver``: (``reference_noise_m``, ``reference_wander_m2_s``), as ``receiver_error``."""
+    monitor = observing_monitor(observing_calibration(), reference_baseline_m, receiver)
     fixes = epoch_fixes(drive, drive.gps_east_m, drive.gps_north_m)
     for k, (de, dn) in (held or {}).items():
         f = fixes[k]
@@ -116,7 +155,7 @@ def clean_errors(drive: PreparedDrive, predictor: Predictor,
     times: list[float] = []
     epochs: list[int] = []
     err: list[tuple[float, float]] = []
-    horizon: list[tuple[float, float, float, float, float]] = []
+    horizon: list[tuple[float, float, float, float, float, float]] = []
     judged: list[tuple[float, float, float, float, float]] = []
     nan = math.nan
     for k, motion, verdict in monitor_verdicts(monitor, drive, predict_bodies(drive, predictor),
@@ -134,14 +173,14 @@ def clean_errors(drive: PreparedDrive, predictor: Predictor,
         else:
             err.append((nan, nan))
         if monitor.last_consistency is not None:
-            horizon += [(h.horizon_s, h.residual_m, h.distance_m, h.lever_m_s, h.age_s)
-                        for h in monitor.last_consistency.horizons]
+            horizon += [(h.horizon_s, h.residual_m, h.distance_m, h.lever_m_s, h.age_s,
+                         float(h.across_gap)) for h in monitor.last_consistency.horizons]
         if motion.stationary:
             still.extend(verdict.gps_en)
-    h = np.asarray(horizon, dtype=float).reshape(-1, 5)
+    h = np.asarray(horizon, dtype=float).reshape(-1, 6)
     j = np.asarray(judged, dtype=float).reshape(-1, 5)
     samples = ConsistencySamples(drive.name, h[:, 0], h[:, 1], h[:, 2], h[:, 3], j[:, 0],
-                                 j[:, 1:3], j[:, 3:5], h[:, 4])
+                                 j[:, 1:3], j[:, 3:5], h[:, 4], h[:, 5] > 0)
     return CleanErrors(drive.name, np.asarray(disp), np.asarray(speed), np.asarray(still),
                        np.asarray(offsets), np.asarray(moved), samples, np.asarray(times),
                        np.asarray(err, dtype=float).reshape(-1, 2), np.asarray(epochs, dtype=int))
@@ -267,7 +306,8 @@ def _thresholds(errors: Sequence[CleanErrors], predictor: Predictor) -> dict[str
         standstill_motion_threshold_m=margin_moved * max(moved_max) if moved_max else math.inf)
     return {
         **{k: v for k, v in cal.__dict__.items()
-           if math.isfinite(v) and k not in ("step_revert_s", "reference_baseline_m")},
+           if math.isfinite(v) and k not in ("step_revert_s", "reference_baseline_m",
+                                             "reference_noise_m", "reference_wander_m2_s")},
         "predictor_identity": getattr(predictor, "identity", predictor.name),
         "max_displacement_error_m": max(disp_max),
         "max_speed_error_mps": max(speed_max),
@@ -292,6 +332,7 @@ def consistency(errors: Sequence[CleanErrors], noise_m: float,
     from gpsguard.core.consistency import ConsistencyCalibration
     from gpsguard_tools.calibrate_consistency import (
         MARKOV_TAUS_S,
+        RECEIVER_SLACK_PERCENTILE,
         consistency_section,
         fit_error_model,
         horizon_limits,
@@ -299,7 +340,8 @@ def consistency(errors: Sequence[CleanErrors], noise_m: float,
 
     samples = [e.consistency for e in errors]
     model = fit_error_model(samples, noise_m, MARKOV_TAUS_S if receiver_errors else ())
-    cal = ConsistencyCalibration(model, horizon_limits(samples, model, loso_margin))
+    slack = RECEIVER_SLACK_PERCENTILE if receiver_errors else None
+    cal = ConsistencyCalibration(model, horizon_limits(samples, model, loso_margin, slack))
     return consistency_section(cal, samples)
 
 

@@ -18,7 +18,9 @@ r between GPS and dead-reckoning, the distance d and the bias lever L since the 
   the slow reference's sustained lag in long curves and at highway speed into false alarms:
   on the real RAV4 capture z sits near 0.86 of a tighter threshold for tens of seconds), and
   its decision level h = ``CUSUM_MARGIN`` (3) × the largest clean CUSUM, at least
-  ``MIN_CUSUM_LEVEL`` (30). A fixed margin, not the leave-one-out one: the CUSUM maxima of
+  ``MIN_CUSUM_LEVEL`` (30). For a metre-level receiver the slack is the clean z's
+  ``RECEIVER_SLACK_PERCENTILE`` (99th) percentile instead, and comparisons across a GPS
+  gap get their own σ factor (``gap_factor``). A fixed margin, not the leave-one-out one: the CUSUM maxima of
   clean sessions scatter far more than their z maxima.
 - The latched track (dead-reckoning with the learning reference) error per metre, from
   windows of ``TRACK_WINDOWS_S`` over the clean drives: the 95th percentile of r/d.
@@ -29,7 +31,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -49,6 +51,11 @@ MIN_CUSUM_LEVEL = 30.0
 CUSUM_SLACK = 0.9
 """The CUSUM's slack as a fraction of the z threshold."""
 CUSUM_MARGIN = 3.0
+RECEIVER_SLACK_PERCENTILE = 99.0
+"""For a metre-level receiver (whose error model has the wandering term) the CUSUM's slack
+is this percentile of the clean z instead: with slack at 0.9 × a z threshold of about 3
+the CUSUM only ever saw what the z test sees, and a 0.5 m/s drift (z 1.5-2.5 for tens of
+seconds against the consumer model) never summed up."""
 UNIT_MODEL = ErrorModel(1.0, 0.0, 0.0, 0.0)
 
 
@@ -76,8 +83,23 @@ class ConsistencySamples:
     age_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     """Per horizon sample: the age of the fix compared with (s); empty = the horizon."""
 
+    across_gap: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    """Per horizon sample: the fix compared with is from before a GPS gap; empty = none."""
+
     def ages(self) -> NDArray[np.float64]:
         return self.age_s if self.age_s.size == self.horizon_s.size else self.horizon_s
+
+    def gaps(self) -> NDArray[np.bool_]:
+        if self.across_gap.size == self.horizon_s.size:
+            return self.across_gap
+        return np.zeros(self.horizon_s.size, dtype=bool)
+
+    def regular(self) -> ConsistencySamples:
+        """These samples without the comparisons across a GPS gap."""
+        keep = ~self.gaps()
+        return replace(self, horizon_s=self.horizon_s[keep], residual_m=self.residual_m[keep],
+                       distance_m=self.distance_m[keep], lever_m_s=self.lever_m_s[keep],
+                       age_s=self.ages()[keep], across_gap=np.zeros(int(keep.sum()), dtype=bool))
 
 
 def _nonnegative_fit(a: NDArray[np.float64],
@@ -100,7 +122,12 @@ def _nonnegative_fit(a: NDArray[np.float64],
 def fit_error_model(samples: Sequence[ConsistencySamples], gps_noise_m: float,
                     markov_taus_s: Sequence[float] = MARKOV_TAUS_S) -> ErrorModel:
     """The error model of the module docstring; ``markov_taus_s`` empty: no wandering
-    error term (a cm-level receiver)."""
+    error term (a cm-level receiver). Comparisons across a GPS gap are left out of the
+    fit; they set ``gap_sigma_factor`` (``gap_factor``)."""
+    if any(s.gaps().any() for s in samples):
+        regular = [s.regular() for s in samples]
+        model = fit_error_model(regular, gps_noise_m, markov_taus_s)
+        return replace(model, gap_sigma_factor=gap_factor(samples, model))
     r = np.concatenate([s.residual_m for s in samples])
     d = np.concatenate([s.distance_m for s in samples])
     lever = np.concatenate([s.lever_m_s for s in samples])
@@ -137,6 +164,19 @@ def fit_error_model(samples: Sequence[ConsistencySamples], gps_noise_m: float,
                       model.markov_tau_s)
 
 
+def gap_factor(samples: Sequence[ConsistencySamples], model: ErrorModel) -> float:
+    """How many times the regular σ a comparison across a GPS gap needs: the largest clean
+    z across a gap over the largest regular one (at least 1), so that a tunnel's dead
+    reckoning passes the regular thresholds and CUSUMs as the regular comparisons do."""
+    worst = {True: 0.0, False: 0.0}
+    for s in samples:
+        gaps = s.gaps()
+        for x, y, a, r, g in zip(s.distance_m, s.lever_m_s, s.ages(), s.residual_m, gaps,
+                                 strict=True):
+            worst[bool(g)] = max(worst[bool(g)], float(r) / model.sigma_m(x, y, a))
+    return max(1.0, worst[True] / worst[False]) if worst[False] > 0 else 1.0
+
+
 def track_distance_sigma(samples: Sequence[ConsistencySamples]) -> float:
     """95th percentile of r/d for the learning reference's dead-reckoning over long windows."""
     ratios = []
@@ -159,8 +199,11 @@ def track_distance_sigma(samples: Sequence[ConsistencySamples]) -> float:
 
 
 def horizon_limits(samples: Sequence[ConsistencySamples], model: ErrorModel,
-                   margin_of: Any) -> tuple[HorizonLimits, ...]:
-    """Every horizon's z threshold, CUSUM slack and level, from the clean z sequences."""
+                   margin_of: Any, slack_percentile: float | None = None
+                   ) -> tuple[HorizonLimits, ...]:
+    """Every horizon's z threshold, CUSUM slack and level, from the clean z sequences.
+    ``slack_percentile``: the slack is that percentile of the clean z (not ``CUSUM_SLACK``
+    × the threshold)."""
     limits = []
     for h in HORIZONS_S:
         per_session = []
@@ -169,13 +212,16 @@ def horizon_limits(samples: Sequence[ConsistencySamples], model: ErrorModel,
             z = s.residual_m[sel] / np.array([
                 model.sigma_m(x, y, a) for x, y, a in zip(s.distance_m[sel], s.lever_m_s[sel],
                                                           s.ages()[sel], strict=True)])
+            if s.gaps().any():
+                z = np.where(s.gaps()[sel], z / model.gap_sigma_factor, z)
             per_session.append(z)
         all_z = np.concatenate(per_session)
         if all_z.size == 0:
             raise ValueError(f"consistency calibration: no fix judged over the {h:g} s horizon")
         z_max = [float(z.max()) for z in per_session if z.size]
         z_threshold = max(MIN_Z_MARGIN, margin_of(z_max)) * max(z_max)
-        slack = CUSUM_SLACK * z_threshold
+        slack = (CUSUM_SLACK * z_threshold if slack_percentile is None
+                 else float(np.percentile(all_z, slack_percentile)))
         s_max = [_cusum_max(z, slack) for z in per_session if z.size]
         level = max(MIN_CUSUM_LEVEL, CUSUM_MARGIN * max(s_max))
         limits.append(HorizonLimits(h, z_threshold, slack, level))
@@ -200,6 +246,7 @@ def consistency_section(cal: ConsistencyCalibration, samples: Sequence[Consisten
         "track_distance_sigma": m.track_distance_sigma,
         **({"markov_sigma_m": m.markov_sigma_m, "markov_tau_s": m.markov_tau_s}
            if m.markov_sigma_m > 0 else {}),
+        **({"gap_sigma_factor": m.gap_sigma_factor} if m.gap_sigma_factor != 1.0 else {}),
         "horizons": [{"horizon_s": h.horizon_s, "z_threshold": h.z_threshold,
                       "cusum_slack": h.cusum_slack, "cusum_threshold": h.cusum_threshold}
                      for h in cal.horizons],

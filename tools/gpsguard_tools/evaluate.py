@@ -96,7 +96,8 @@ class Rows:
         # the method as published has no standstill check, no summed learning, no step hold
         self.cal_paper = replace(self.cal_mlp, standstill_threshold_m=math.inf,
                                  standstill_motion_threshold_m=math.inf,
-                                 reference_baseline_m=0.0, step_revert_s=0.0)
+                                 reference_baseline_m=0.0, step_revert_s=0.0,
+                                 reference_noise_m=0.0, reference_wander_m2_s=0.0)
         self.gps_noise_m = float(load_calibration_document(setup.calibration_path)
                                  .get("gps_noise_m", 0.05))
 

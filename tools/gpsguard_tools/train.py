@@ -54,14 +54,18 @@ class TrainingResult:
 
 
 def observing_monitor(consistency: ConsistencyCalibration | None = None,
-                      reference_baseline_m: float = 0.0) -> Monitor:
+                      reference_baseline_m: float = 0.0,
+                      receiver: tuple[float, float] = (0.0, 0.0)) -> Monitor:
     """A monitor that never flags (so it learns its reference from every epoch); with
     ``consistency`` (thresholds at infinity) it also measures the consistency residuals.
-    ``reference_baseline_m``: as ``Calibration.reference_baseline_m``."""
+    ``reference_baseline_m``: as ``Calibration.reference_baseline_m``; ``receiver``: its
+    ``reference_noise_m`` and ``reference_wander_m2_s``."""
     inf = math.inf
     config = MonitorConfig(consistency=ConsistencyConfig()) if consistency else None
     return Monitor(Detector(Calibration(inf, inf, 0.0, 1.0, 2,
-                                        reference_baseline_m=reference_baseline_m),
+                                        reference_baseline_m=reference_baseline_m,
+                                        reference_noise_m=receiver[0],
+                                        reference_wander_m2_s=receiver[1]),
                             adaptive=False), config=config, consistency=consistency)
 
 

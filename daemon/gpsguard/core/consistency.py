@@ -79,6 +79,10 @@ class ErrorModel:
     """Its correlation time (s): two fixes ``age`` apart differ by it with variance
     2·σ_m²·(1 − exp(−age/τ))."""
 
+    gap_sigma_factor: float = 1.0
+    """σ of a comparison with a fix from before a GPS gap (a tunnel: dead reckoning with
+    no fix to learn from for a minute or more) is this many times the regular one."""
+
     def sigma_m(self, distance_m: float, lever_m_s: float, age_s: float = 0.0) -> float:
         return math.sqrt(2.0 * self.gps_noise_m ** 2 + self.markov_var_m2(age_s)
                          + (self.distance_sigma * distance_m) ** 2
@@ -152,6 +156,8 @@ class HorizonResult:
     gps_en: tuple[float, float] = (0.0, 0.0)
     """GPS displacement since the fix compared with (m)."""
     dead_reckoned_en: tuple[float, float] = (0.0, 0.0)
+    across_gap: bool = False
+    """The fix compared with is from before a GPS gap (σ includes ``gap_sigma_factor``)."""
 
 
 @dataclass(frozen=True)
@@ -238,6 +244,10 @@ class ConsistencyCheck:
         self._pending = [0.0, 0.0]
         self._pending_s = 0.0
         self._last_fix: tuple[float, float] | None = None
+        self._last_fix_s = -math.inf
+        """Time of the last fix ``on_fix`` saw (a gap ends when the next is far later)."""
+        self._gap_fix_s = -math.inf
+        """Time of the last fix before the latest GPS gap."""
         self._warm_s = 0.0
 
     @property
@@ -277,11 +287,15 @@ class ConsistencyCheck:
             t.north_m += predicted_en[1]
             t.distance_m += math.hypot(*predicted_en)
 
-    def judge(self, t_s: float, east_m: float, north_m: float) -> ConsistencyResult:
-        """Compare a fix with the trusted fix one horizon back; updates the CUSUMs."""
+    def judge(self, t_s: float, east_m: float, north_m: float,
+              max_gap_s: float = math.inf) -> ConsistencyResult:
+        """Compare a fix with the trusted fix one horizon back; updates the CUSUMs. A fix
+        more than ``max_gap_s`` after the previous one ends a GPS gap."""
         model = self.calibration.model
         results: list[HorizonResult] = []
         score, worst = 0.0, 0.0
+        if t_s - self._last_fix_s > max_gap_s:
+            self._gap_fix_s = self._last_fix_s
         if self.warming_up:
             return ConsistencyResult((), 0.0, 0.0)
         for i, lim in enumerate(self.calibration.horizons):
@@ -300,10 +314,13 @@ class ConsistencyCheck:
             d = self._distance_m - a.distance_m
             lever = (self._distance_time - a.distance_time_m_s) - a.clock_s * d
             sigma = model.sigma_m(d, lever, age)
+            across = a.t_s <= self._gap_fix_s
+            if across:
+                sigma *= model.gap_sigma_factor
             z = r / sigma
             self._cusum[i] = max(0.0, self._cusum[i] + z - lim.cusum_slack)
             results.append(HorizonResult(lim.horizon_s, age, r, sigma, d, lever, z,
-                                         self._cusum[i], z_threshold, gps, dr))
+                                         self._cusum[i], z_threshold, gps, dr, across))
             s = max(z / z_threshold, self._cusum[i] / lim.cusum_threshold)
             if s > score:
                 score, worst = s, lim.horizon_s
@@ -323,6 +340,7 @@ class ConsistencyCheck:
                                 self._distance_m, self._distance_time, self._clock_s))
             self.track = _Track(east_m, north_m)
         self._last_fix = (east_m, north_m)
+        self._last_fix_s = t_s
         self._pending = [0.0, 0.0]
         self._pending_s = 0.0
 

@@ -52,6 +52,13 @@ class Calibration:
     reference_baseline_m: float = 0.0
     """The heading/scale references learn from clean GPS displacement summed to this
     length (``ReferenceConfig.learn_baseline_m``); 0 = epoch by epoch (cm-level fixes)."""
+    reference_noise_m: float = 0.0
+    """Per-axis σ of the receiver's error in one displacement between fixes (from
+    standstill); above 0 the references learn through a Kalman filter whose gain follows
+    the receiver's error (``ReferenceConfig.receiver_noise_m``); 0 = fixed gains."""
+    reference_wander_m2_s: float = 0.0
+    """Variance per second the receiver's wandering error adds to a displacement, per axis
+    (``ReferenceConfig.receiver_wander_m2_s``)."""
     step_revert_s: float = 0.0
     """Longest a clean position step took to jump back (a multipath jump of a consumer
     receiver), with margin; 0 = every step is an alarm at once (none seen in calibration).

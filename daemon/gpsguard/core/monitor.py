@@ -33,7 +33,14 @@ from gpsguard.core.consistency import (
     ConsistencyConfig,
     ConsistencyResult,
 )
-from gpsguard.core.detector import JUMP_SCORE, AttackType, Decision, Detector, Errors
+from gpsguard.core.detector import (
+    JUMP_SCORE,
+    AttackType,
+    Calibration,
+    Decision,
+    Detector,
+    Errors,
+)
 from gpsguard.core.motion import EpochMotion
 from gpsguard.core.reference import OdometryReference, ReferenceConfig
 from gpsguard.core.steps import StepHold, step_tolerance_m
@@ -138,6 +145,14 @@ GPSGUARD = GPSGUARD_LATCHED
 """gpsguard's default (the daemon, the demo, the ``gpsguard`` row of evaluate)."""
 
 
+def receiver_learning(cal: Calibration) -> dict[str, float]:
+    """The ``ReferenceConfig`` fields a calibration sets for its receiver: the summed
+    learning's baseline and, for a metre-level receiver, the filter's receiver error."""
+    return {"learn_baseline_m": cal.reference_baseline_m,
+            "receiver_noise_m": cal.reference_noise_m,
+            "receiver_wander_m2_s": cal.reference_wander_m2_s}
+
+
 class Monitor:
     """Detector + odometry reference, driven epoch by epoch. All state lives here.
 
@@ -153,9 +168,8 @@ class Monitor:
                  config: MonitorConfig | None = None,
                  consistency: ConsistencyCalibration | None = None) -> None:
         self.detector = detector
-        baseline = detector.calibration.reference_baseline_m
-        self.reference = reference or OdometryReference(
-            ReferenceConfig(learn_baseline_m=baseline))
+        receiver = receiver_learning(detector.calibration)
+        self.reference = reference or OdometryReference(ReferenceConfig(**receiver))
         self.config = config or MonitorConfig()
         self.consistency: ConsistencyCheck | None = None
         if self.config.consistency is not None:
@@ -163,8 +177,7 @@ class Monitor:
                 raise ValueError("this monitor configuration checks consistency: it needs "
                                  "the calibration's 'consistency' section")
             self.consistency = ConsistencyCheck(consistency, self.config.consistency,
-                                                replace(SLOW_REFERENCE,
-                                                        learn_baseline_m=baseline))
+                                                replace(SLOW_REFERENCE, **receiver))
         self._alarm = AttackType.NONE
         self._agree_s = 0.0
         self._dropped: str | None = None
@@ -308,7 +321,8 @@ class Monitor:
         assert self.consistency is not None and self.config.consistency is not None
         cfg = self.config.consistency
         held, jump, raised = self._hold_step(fix, verdict, decision)
-        result = self.consistency.judge(fix.t_s, fix.east_m - jump[0], fix.north_m - jump[1])
+        result = self.consistency.judge(fix.t_s, fix.east_m - jump[0], fix.north_m - jump[1],
+                                        self.config.max_gap_s)
         self.last_consistency = result
         cleared = None
         if self._alarm is AttackType.NONE:

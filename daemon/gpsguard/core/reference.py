@@ -47,6 +47,29 @@ class ReferenceConfig:
     σ²/|d| too long, which learnt epoch by epoch (1–3 m at 10 Hz, σ ≈ 0.5 m) drives the
     odometer scale to its bound. The gains apply per summed epoch, the heading bound per
     second, as epoch by epoch; the heading is first initialised over at least this too."""
+    receiver_noise_m: float = 0.0
+    """Per-axis σ of the receiver's error in a displacement between two fixes (its white
+    noise, differenced). Above 0 the fixed gains give way to a Kalman filter on heading,
+    gyro bias and scale (``ReferenceFilter``) whose gain follows the receiver's error
+    against each summed displacement's length; 0 = the fixed gains (cm-level fixes)."""
+    receiver_wander_m2_s: float = 0.0
+    """Per-axis variance the receiver's slowly wandering error adds to a displacement per
+    second it spans (a Gauss–Markov error's 2σ²/τ; m²/s)."""
+    heading_walk_rad2_s: float = 1e-6
+    """Filter: the heading's own random walk (gyro noise, model error) per second driven."""
+    bias_walk_rad2_s3: float = 1e-9
+    """Filter: the gyro bias's random walk ((rad/s)² per second driven)."""
+    scale_walk_per_m: float = 1e-7
+    """Filter: the scale's random walk (variance per metre driven)."""
+    initial_heading_sigma_rad: float = 0.05
+    initial_bias_sigma_rps: float = 0.002
+    initial_scale_sigma: float = 0.02
+    yaw_scale_walk_per_rad: float = 1e-8
+    """Filter: the gyro scale's random walk (variance per radian turned)."""
+    initial_yaw_scale_sigma: float = 0.02
+    gate_sigmas: float = 4.0
+    """Filter: a displacement whose course or length is off by more than this many σ of
+    its expected error is not learnt from."""
 
 
 class OdometryReference:
@@ -58,11 +81,14 @@ class OdometryReference:
         self.heading_known = False
         self.bias_rps = 0.0
         self.scale = 1.0
+        self.yaw_scale = 1.0
+        """The gyro's scale factor (learnt only by the filter: 1 with fixed gains)."""
         self._init_gps = np.zeros(2)
         self._init_pred = np.zeros(2)
         self._sum = [0.0, 0.0, 0.0, 0.0, 0.0]
         """GPS east, north, predicted east, north, duration (s) summed toward the baseline."""
         self._summed = 0
+        self.filter = ReferenceFilter(self.config) if self.config.receiver_noise_m > 0 else None
 
     def predict_en(self, window_heading_rad: NDArray[np.float64],
                    body_disp_m: NDArray[np.float64]) -> tuple[float, float]:
@@ -83,7 +109,13 @@ class OdometryReference:
     def advance(self, heading_change_rad: float, duration_s: float, stationary: bool) -> None:
         """Move ψ over one epoch by the gyro's heading change less the learnt bias."""
         if not stationary:
-            self.heading_rad += heading_change_rad - self.bias_rps * duration_s
+            if self.filter is None:
+                self.heading_rad += heading_change_rad - self.bias_rps * duration_s
+            else:
+                self.heading_rad += (self.yaw_scale * heading_change_rad
+                                     - self.bias_rps * duration_s)
+                self.filter.moving_s += duration_s
+                self.filter.turned_rad += heading_change_rad
         self.heading_rad = math.remainder(self.heading_rad, math.tau)
 
     def learn(self, gps_en: tuple[float, float], pred_en: tuple[float, float],
@@ -106,6 +138,9 @@ class OdometryReference:
                 return
             gps_en, pred_en, duration_s, epochs = (s[0], s[1]), (s[2], s[3]), s[4], self._summed
             self._reset_sum()
+        if self.filter is not None:
+            self._learn_filtered(gps_en, pred_en, duration_s)
+            return
         gps_len = math.hypot(*gps_en)
         pred_len = math.hypot(*pred_en)
         if gps_len >= cfg.min_course_baseline_m and pred_len >= cfg.min_course_baseline_m:
@@ -122,6 +157,22 @@ class OdometryReference:
             gain = min(1.0, cfg.scale_gain * epochs)
             self.scale += gain * (ratio * self.scale - self.scale)
             self.scale = min(cfg.scale_max, max(cfg.scale_min, self.scale))
+
+    def _learn_filtered(self, gps_en: tuple[float, float], pred_en: tuple[float, float],
+                        duration_s: float) -> None:
+        assert self.filter is not None
+        cfg = self.config
+        gps_len = math.hypot(*gps_en)
+        pred_len = math.hypot(*pred_en)
+        if min(gps_len, pred_len) < max(cfg.min_course_baseline_m, cfg.min_scale_baseline_m):
+            return
+        heading, bias, yaw_scale, ratio = self.filter.update(gps_en, pred_en, duration_s)
+        bound = math.radians(cfg.max_heading_rate_dps) * duration_s
+        self.heading_rad += min(bound, max(-bound, heading))
+        limit = math.radians(cfg.max_bias_dps)
+        self.bias_rps = min(limit, max(-limit, self.bias_rps + bias))
+        self.yaw_scale = min(cfg.scale_max, max(cfg.scale_min, self.yaw_scale + yaw_scale))
+        self.scale = min(cfg.scale_max, max(cfg.scale_min, self.scale * ratio))
 
     def _reset_sum(self) -> None:
         self._sum = [0.0, 0.0, 0.0, 0.0, 0.0]
@@ -144,3 +195,74 @@ class OdometryReference:
         self._init_gps = np.zeros(2)
         self._init_pred = np.zeros(2)
         self._reset_sum()
+        if self.filter is not None:
+            self.filter = ReferenceFilter(self.config)
+
+
+
+class ReferenceFilter:
+    """A Kalman filter on the reference's errors, learning from summed GPS displacements.
+
+    The state is the error of the heading (rad), of the gyro bias (rad/s) and of the
+    gyro's scale factor, and apart the relative error of the odometer scale; every
+    ``update`` corrects them (an error-state filter: the reference applies the
+    corrections, the state returns to 0). The heading error grows by the bias error per
+    second driven and by the gyro scale error per radian turned (a 1 % scale error turns
+    the heading by 0.9° in a right-angle turn), and every error walks
+    (``ReferenceConfig``). A summed displacement of length L measures the heading error
+    at its middle (its course against the predicted one) and the scale error (the ratio
+    of the lengths), both with the receiver's error of that displacement,
+    σ² = receiver_noise² + receiver_wander·T per axis over its duration T, over L: a
+    14 m displacement of a consumer receiver is worth little, a long run of them much.
+    The gain thus follows the receiver's error instead of a fixed fraction per epoch.
+    """
+
+    def __init__(self, config: ReferenceConfig) -> None:
+        self.config = config
+        self.moving_s = 0.0
+        """Seconds driven since the last update (the process noise's time)."""
+        self.turned_rad = 0.0
+        """Heading change measured by the gyro since the last update."""
+        self.p = np.diag([config.initial_heading_sigma_rad ** 2,
+                          config.initial_bias_sigma_rps ** 2,
+                          config.initial_yaw_scale_sigma ** 2])
+        self.p_scale = config.initial_scale_sigma ** 2
+
+    def update(self, gps_en: tuple[float, float], pred_en: tuple[float, float],
+               duration_s: float) -> tuple[float, float, float, float]:
+        """(heading correction rad, bias correction rad/s, gyro scale correction, odometer
+        scale factor) from one summed displacement of ``duration_s``."""
+        cfg = self.config
+        t, turned = self.moving_s, self.turned_rad
+        self.moving_s, self.turned_rad = 0.0, 0.0
+        phi = np.array([[1.0, t, turned], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+        self.p = phi @ self.p @ phi.T + np.diag([cfg.heading_walk_rad2_s * t,
+                                                 cfg.bias_walk_rad2_s3 * t,
+                                                 cfg.yaw_scale_walk_per_rad * abs(turned)])
+        gps_len = math.hypot(*gps_en)
+        pred_len = math.hypot(*pred_en)
+        r = (cfg.receiver_noise_m ** 2 + cfg.receiver_wander_m2_s * duration_s) / gps_len ** 2
+        # the course measures the heading error at the displacement's middle
+        share = min(1.0, duration_s / t) if t > 0 else 1.0
+        h = np.array([1.0, -0.5 * duration_s, -0.5 * share * turned])
+        ph = self.p @ h
+        innovation_var = float(h @ ph) + r
+        course = math.remainder(math.atan2(gps_en[1], gps_en[0])
+                                - math.atan2(pred_en[1], pred_en[0]), math.tau)
+        dx = np.zeros(3)
+        # a displacement the filter's own error cannot explain (a multipath jump the
+        # checks let through) teaches nothing
+        if course ** 2 <= cfg.gate_sigmas ** 2 * innovation_var:
+            gain = ph / innovation_var
+            dx = gain * course
+            self.p = self.p - np.outer(gain, ph)
+        self.p_scale += cfg.scale_walk_per_m * pred_len
+        ratio_error = gps_len / pred_len - 1.0
+        ratio = 1.0
+        if ratio_error ** 2 <= cfg.gate_sigmas ** 2 * (self.p_scale + r):
+            k = self.p_scale / (self.p_scale + r)
+            self.p_scale *= 1.0 - k
+            ratio = 1.0 + k * ratio_error
+        # the heading error grows by (learnt − true bias) per second and by (true − learnt
+        # gyro scale) per radian: remove both
+        return float(dx[0]), -float(dx[1]), float(dx[2]), ratio

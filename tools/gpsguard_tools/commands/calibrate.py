@@ -13,6 +13,7 @@ from gpsguard_tools.calibrate import (
     clean_errors,
     consistency,
     gps_noise_m,
+    receiver_error,
     reference_baseline_m,
     step_offsets,
 )
@@ -31,6 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     drives = load_prepared(args.sessions, args.quiet)
     baseline = reference_baseline_m(drives)
+    # a metre-level receiver (one that needs the summed learning) also sets the filter's gains
+    receiver = receiver_error(drives) if baseline > 0 else (0.0, 0.0)
     model_path = args.model or bundled_path("model.npz")
     predictors: list[Predictor] = [load_model(model_path), DeadReckoningPredictor()]
     sections = {}
@@ -39,19 +42,21 @@ def run(args: argparse.Namespace) -> int:
         for predictor in predictors:
             errors = []
             for drive in drives:
-                errors.append(clean_errors(drive, predictor, baseline))
+                errors.append(clean_errors(drive, predictor, baseline, receiver=receiver))
                 progress.update(1)
             errors_by_name[predictor.name] = errors
             sections[predictor.name] = calibrate(errors, predictor, baseline > 0)
             if baseline > 0:
                 sections[predictor.name]["reference_baseline_m"] = baseline
+                sections[predictor.name]["reference_noise_m"] = receiver[0]
+                sections[predictor.name]["reference_wander_m2_s"] = receiver[1]
     noise = gps_noise_m(errors_by_name["dead-reckoning"])
     for predictor in predictors:
         errors = errors_by_name[predictor.name]
         if "step_revert_s" in sections[predictor.name]:
             # the horizons see what the daemon's monitor sees: fixes less the steps held
             errors = [clean_errors(drive, predictor, baseline,
-                                   step_offsets(e, sections[predictor.name]))
+                                   step_offsets(e, sections[predictor.name]), receiver)
                       for drive, e in zip(drives, errors, strict=True)]
         sections[predictor.name]["consistency"] = consistency(errors, noise, baseline > 0)
     document = {
