@@ -10,6 +10,12 @@ The same bounded, clean-only update learns the speedometer's scale error.
 
 Until the heading is known (the car starts at rest) only the lengths of the two
 displacements can be compared; see ``Monitor``.
+
+For a metre-level receiver (``ReferenceConfig.receiver_noise_m`` > 0, set by the
+calibration) the fixed gains give way to ``ReferenceFilter``, a Kalman filter whose gain
+follows the receiver's error: with fixed gains per summed epoch, a consumer receiver's
+course noise (degrees over a 14 m baseline) drove the learnt gyro bias to ±0.7 deg/s and
+the dead reckoning off by 3-6 % of the distance (median; 20 % at the 95th percentile).
 """
 
 from __future__ import annotations
