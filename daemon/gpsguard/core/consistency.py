@@ -25,6 +25,10 @@ the longest horizon not older than the fix compared with: after a gap, or during
 that fix is older than its horizon), plus a
 CUSUM S ← max(0, S + z − k) per horizon, so a small but persistent excess accumulates.
 
+A comparison with a fix from before the latest GPS gap (a tunnel: dead reckoning for a
+minute or more with nothing learnt) has σ × ``ErrorModel.gap_sigma_factor`` (calibrated;
+1 for a receiver that never lost its fixes on the calibration drives).
+
 For ``warmup_s`` (30 s) after the heading is first known (at the start, or after it was
 lost) the slow reference follows the monitor's and nothing is judged: the per-epoch checks
 alone guard that stretch.
