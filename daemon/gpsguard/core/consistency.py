@@ -25,6 +25,10 @@ the longest horizon not older than the fix compared with: after a gap, or during
 that fix is older than its horizon), plus a
 CUSUM S ← max(0, S + z − k) per horizon, so a small but persistent excess accumulates.
 
+A comparison with a fix from before the latest GPS gap (a tunnel: dead reckoning for a
+minute or more with nothing learnt) has σ × ``ErrorModel.gap_sigma_factor`` (calibrated;
+1 for a receiver that never lost its fixes on the calibration drives).
+
 For ``warmup_s`` (30 s) after the heading is first known (at the start, or after it was
 lost) the slow reference follows the monitor's and nothing is judged: the per-epoch checks
 alone guard that stretch.
@@ -78,6 +82,10 @@ class ErrorModel:
     markov_tau_s: float = 0.0
     """Its correlation time (s): two fixes ``age`` apart differ by it with variance
     2·σ_m²·(1 − exp(−age/τ))."""
+
+    gap_sigma_factor: float = 1.0
+    """σ of a comparison with a fix from before a GPS gap (a tunnel: dead reckoning with
+    no fix to learn from for a minute or more) is this many times the regular one."""
 
     def sigma_m(self, distance_m: float, lever_m_s: float, age_s: float = 0.0) -> float:
         return math.sqrt(2.0 * self.gps_noise_m ** 2 + self.markov_var_m2(age_s)
@@ -152,6 +160,8 @@ class HorizonResult:
     gps_en: tuple[float, float] = (0.0, 0.0)
     """GPS displacement since the fix compared with (m)."""
     dead_reckoned_en: tuple[float, float] = (0.0, 0.0)
+    across_gap: bool = False
+    """The fix compared with is from before a GPS gap (σ includes ``gap_sigma_factor``)."""
 
 
 @dataclass(frozen=True)
@@ -238,6 +248,10 @@ class ConsistencyCheck:
         self._pending = [0.0, 0.0]
         self._pending_s = 0.0
         self._last_fix: tuple[float, float] | None = None
+        self._last_fix_s = -math.inf
+        """Time of the last fix ``on_fix`` saw (a gap ends when the next is far later)."""
+        self._gap_fix_s = -math.inf
+        """Time of the last fix before the latest GPS gap."""
         self._warm_s = 0.0
 
     @property
@@ -277,11 +291,15 @@ class ConsistencyCheck:
             t.north_m += predicted_en[1]
             t.distance_m += math.hypot(*predicted_en)
 
-    def judge(self, t_s: float, east_m: float, north_m: float) -> ConsistencyResult:
-        """Compare a fix with the trusted fix one horizon back; updates the CUSUMs."""
+    def judge(self, t_s: float, east_m: float, north_m: float,
+              max_gap_s: float = math.inf) -> ConsistencyResult:
+        """Compare a fix with the trusted fix one horizon back; updates the CUSUMs. A fix
+        more than ``max_gap_s`` after the previous one ends a GPS gap."""
         model = self.calibration.model
         results: list[HorizonResult] = []
         score, worst = 0.0, 0.0
+        if t_s - self._last_fix_s > max_gap_s:
+            self._gap_fix_s = self._last_fix_s
         if self.warming_up:
             return ConsistencyResult((), 0.0, 0.0)
         for i, lim in enumerate(self.calibration.horizons):
@@ -300,10 +318,13 @@ class ConsistencyCheck:
             d = self._distance_m - a.distance_m
             lever = (self._distance_time - a.distance_time_m_s) - a.clock_s * d
             sigma = model.sigma_m(d, lever, age)
+            across = a.t_s <= self._gap_fix_s
+            if across:
+                sigma *= model.gap_sigma_factor
             z = r / sigma
             self._cusum[i] = max(0.0, self._cusum[i] + z - lim.cusum_slack)
             results.append(HorizonResult(lim.horizon_s, age, r, sigma, d, lever, z,
-                                         self._cusum[i], z_threshold, gps, dr))
+                                         self._cusum[i], z_threshold, gps, dr, across))
             s = max(z / z_threshold, self._cusum[i] / lim.cusum_threshold)
             if s > score:
                 score, worst = s, lim.horizon_s
@@ -323,6 +344,7 @@ class ConsistencyCheck:
                                 self._distance_m, self._distance_time, self._clock_s))
             self.track = _Track(east_m, north_m)
         self._last_fix = (east_m, north_m)
+        self._last_fix_s = t_s
         self._pending = [0.0, 0.0]
         self._pending_s = 0.0
 
