@@ -217,7 +217,9 @@ def test_bursts_at_10x_and_junk_frames_drop_nothing_of_ours_and_are_counted_in_s
             return data
         return b"\xb5\x62\x01\x07\x04\x00\x11\x22\x33\x44" + b"$GPRMC,120000.00,V*00\r\n" + data
 
-    result = run_events(tmp_path, 2.0, lambda channel, port, d: demo_config_text(d, channel, port),
+    # at real time: a 10 x burst is 2,000 frames a second. At 2 x (4,000 a second, with the
+    # replayer in this process) the 2026-12-17 machine's daemon sent ALERT at 7.97 Hz in one run
+    result = run_events(tmp_path, 1.0, lambda channel, port, d: demo_config_text(d, channel, port),
                         events, specs, dirty_gps, announce=False)
     frames = sum(1 for e in events if e.kind == "can")
     print(f"CAN burst: {frames} frames sent, {extra} of them burst copies, {junk_ours} junk frames on "

@@ -10,12 +10,14 @@ with, in order:
    the daemon's socket on the old interface can never receive again, so it must reopen;
 4. a small-bias attack after all of that (``ATTACK_ONSET_S``): detection still works.
 
+The emulated VM can fall behind the drive: the replayer then skips overdue frames
+(``replay.MAX_LATE_S``) and the STATUS checks leave out the moments after a gap it left.
+
 Run through ``scripts/vcan-bench`` with the bench in one VM boot; skipped without vcan0.
 """
 
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import re
@@ -37,7 +39,7 @@ from gpsguard.core.detector import AttackType
 from gpsguard.frames import DaemonState, FrameCodec
 from gpsguard.runtime.can_link import BACKOFF_MAX_S
 from gpsguard.runtime.clock import SystemClock
-from gpsguard_tools.replay import Replayer, drive_events
+from gpsguard_tools.replay import MAX_LATE_S, Replayer, drive_events
 from gpsguard_tools.replay_cli import attacked_track, plan_attacks
 from gpsguard_tools.score import Capture
 from gpsguard_tools.synth import synthesize_drive
@@ -131,6 +133,8 @@ class FaultRun:
     send_errors: int
     late_s: float
     """The replayer's largest lateness (real s): how far the VM fell behind."""
+    gaps: list[tuple[float, float]]
+    """Runs of frames the replayer skipped, too late to send (s from the replay start)."""
 
 
 def _faults(start: list[float], dumps: Candumps, done: threading.Event) -> None:
@@ -163,7 +167,9 @@ def faults(tmp_path_factory: pytest.TempPathFactory) -> FaultRun:
     drive = synthesize_drive(12, DRIVE_MIN)
     specs = plan_attacks(drive, [("small-bias", {"onset": ATTACK_ONSET_S})], seed=0)
     codec = FrameCodec()
-    events = drive_events(drive, attacked_track(drive, specs, 10.0), codec)
+    # made before the replay: in the emulated VM, encoding each frame as it is sent would
+    # slow the replayer down by a fifth
+    events = list(drive_events(drive, attacked_track(drive, specs, 10.0), codec))
     master, slave = os.openpty()
     tty.setraw(slave)
     config = tmp / "gpsguard.toml"
@@ -187,11 +193,11 @@ def faults(tmp_path_factory: pytest.TempPathFactory) -> FaultRun:
     feed = FaultyFeed(start)
     done = threading.Event()
     injector = threading.Thread(target=_faults, args=(start, dumps, done), daemon=True)
-    replayer = Replayer(cast(can.BusABC, feed), lambda data: os.write(master, data), SystemClock())
-    first = next(events)
+    replayer = Replayer(cast(can.BusABC, feed), lambda data: os.write(master, data), SystemClock(),
+                        max_late_s=MAX_LATE_S)
     start[0] = time.monotonic()
     injector.start()
-    stats = replayer.run(itertools.chain([first], events), start[0], first.t_s)
+    stats = replayer.run(iter(events), start[0], events[0].t_s)
     done.set()
     injector.join(timeout=30)
     time.sleep(2.0)
@@ -212,16 +218,19 @@ def faults(tmp_path_factory: pytest.TempPathFactory) -> FaultRun:
             onsets.append((t - t0, int(s["ATTACK_TYPE"])))
         active = bool(s["ACTIVE"])
     run = FaultRun(status, onsets, (out / "daemon-faults.log").read_text(), code,
-                   stats.send_errors, stats.late_s)
+                   stats.send_errors, stats.late_s, stats.gaps)
     (out / "faults-summary.json").write_text(json.dumps(
         {"status": status, "onsets": onsets, "send_errors": stats.send_errors,
          "late_s": stats.late_s, "frames": stats.frames, "epochs": stats.epochs,
-         "feed_dropped": feed.dropped}, indent=1))
+         "feed_dropped": feed.dropped, "skipped_frames": stats.skipped_frames,
+         "gaps": stats.gaps, "lateness": stats.lateness}, indent=1))
     return run
 
 
 def _states(run: FaultRun, t_from: float, t_to: float) -> list[int]:
-    return [state for t, state in run.status if t_from <= t < t_to]
+    """STATE of the STATUS frames in [t_from, t_to), but for those a replay gap may explain."""
+    return [state for t, state in run.status if t_from <= t < t_to
+            and not any(a <= t <= b + STALE_MARGIN_S for a, b in run.gaps)]
 
 
 def test_the_daemon_survives_every_fault_and_exits_0(faults: FaultRun) -> None:
@@ -231,10 +240,11 @@ def test_the_daemon_survives_every_fault_and_exits_0(faults: FaultRun) -> None:
 
 def test_silent_inputs_with_bus_off_show_can_stale_then_ok(faults: FaultRun) -> None:
     during = _states(faults, SILENT[0] + STALE_MARGIN_S, SILENT[1])
-    assert during and all(s == DaemonState.CAN_STALE for s in during), (faults.late_s,
+    assert during and all(s == DaemonState.CAN_STALE for s in during), (faults.late_s, faults.gaps,
                                                                         faults.status)
     after = _states(faults, SILENT[1] + STALE_MARGIN_S, LINK_DOWN[0])
-    assert after and all(s == DaemonState.OK for s in after), (faults.late_s, faults.status)
+    assert after and all(s == DaemonState.OK for s in after), (faults.late_s, faults.gaps,
+                                                               faults.status)
     # each controller state logged once, in order
     lines = [line for line in faults.log.splitlines() if "CAN controller" in line]
     assert len(lines) == 3, lines
@@ -262,12 +272,14 @@ def test_link_down_and_an_unplugged_interface_are_reopened_and_recover(faults: F
                                          (UNPLUG, BACKOFF_MAX_S + STALE_MARGIN_S, ATTACK_ONSET_S)):
         after = _states(faults, outage[1] + margin_s, next_start)
         assert after and all(s == DaemonState.OK for s in after), (outage, faults.late_s,
-                                                                   faults.status)
+                                                                   faults.gaps, faults.status)
 
 
 def test_no_false_alarm_through_the_faults_and_the_attack_after_them_is_detected(
         faults: FaultRun) -> None:
+    assert len(faults.onsets) == 1, (faults.late_s, faults.gaps, faults.onsets)
     (onset,) = faults.onsets
-    assert ATTACK_ONSET_S <= onset[0] <= ATTACK_ONSET_S + 20.0, (faults.late_s, faults.onsets)
+    assert ATTACK_ONSET_S <= onset[0] <= ATTACK_ONSET_S + 20.0, (faults.late_s, faults.gaps,
+                                                                  faults.onsets)
     # this drive's small-bias is typed stop by the core, offline and in-process alike
     assert AttackType(onset[1]) is not AttackType.NONE

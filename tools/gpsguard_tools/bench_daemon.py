@@ -190,6 +190,8 @@ def _latency_child(minutes: float, seed: int, out: Path, gps_latency_s: float,
         "bus": _bus_leg(probe, result.capture),
         "outcomes": [o.__dict__ for o in result.outcomes], "false_alarms": result.false_alarms,
         "replay_late_ms": 1e3 * float(result.facts["replay_late_s"]),
+        "replay_skipped_frames": result.facts["replay_skipped_frames"],
+        "replay_gaps": len(result.facts["replay_gaps"]),
     }
 
 

@@ -8,6 +8,7 @@ with it and the daemon reads it, so the daemon sees exactly what it would see li
 from __future__ import annotations
 
 import logging
+import math
 import os
 import threading
 import time
@@ -29,7 +30,7 @@ from gpsguard_tools import attacks
 from gpsguard_tools.drive import Drive
 from gpsguard_tools.evaluate import attack_track
 from gpsguard_tools.prepare import prepare_drive
-from gpsguard_tools.replay import Event, Replayer, drive_events
+from gpsguard_tools.replay import MAX_LATE_S, Event, Replayer, drive_events
 from gpsguard_tools.replay_cli import attacked_track
 from gpsguard_tools.synth import synthesize_drive
 
@@ -268,13 +269,18 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: Iterabl
                announce: bool = True,
                make_capture: Callable[[FrameCodec, ScaledClock], AlertCapture] = AlertCapture,
                device_gone: Sequence[tuple[float, float]] = (),
-               socketcan: str | None = None) -> ScenarioResult:
+               socketcan: str | None = None,
+               max_late_s: float | None = None,
+               wrap_sender: Callable[[can.BusABC], can.BusABC] | None = None) -> ScenarioResult:
     """Replay ``events`` (CAN frames and NMEA epochs, in time order; an iterator is consumed
     lazily) into an in-process daemon. ``make_capture`` builds the listener on the bus (the
     default ``AlertCapture`` keeps every frame). ``device_gone``: (from, to) drive seconds
     during which the GPS device does not exist. ``socketcan``: a SocketCAN interface (vcan0)
     to replay over instead of a private python-can ``virtual`` channel; ``config_text``
-    must then configure the daemon's bus as ``socketcan`` on it."""
+    must then configure the daemon's bus as ``socketcan`` on it. ``max_late_s``: the
+    replayer's limit (``replay.Replayer``); None takes ``replay.MAX_LATE_S`` on SocketCAN,
+    which stamps frames on arrival, and no limit on the ``virtual`` channel, whose frames
+    keep the stamps the replayer gives them. ``wrap_sender``: wraps the replayer's bus."""
     out = out.resolve()
     stream = iter(events)
     first = next(stream)
@@ -332,7 +338,10 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: Iterabl
         if kept:
             gps.write(kept)
 
-    replayer = Replayer(sender, write_gps, clock, progress)
+    if max_late_s is None:
+        max_late_s = MAX_LATE_S if socketcan is not None else math.inf
+    replayer = Replayer(sender if wrap_sender is None else wrap_sender(sender), write_gps,
+                        clock, progress, max_late_s)
     stamp = _ClockStamp(clock, start_s)
     logging.getLogger("gpsguard").addFilter(stamp)
     try:
@@ -350,7 +359,9 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: Iterabl
     facts = {"frames": stats.frames, "epochs": stats.epochs, "status_frames": capture.status_frames,
              "alert_frames": capture.alert_frames, "fault_dir": str(config.log.dir),
              "duration_s": float(last[0].t_s - start_s), "speed": speed,
-             "replay_late_s": stats.late_s, "gps_source": daemon.gps.stats,
+             "replay_late_s": stats.late_s, "replay_skipped_frames": stats.skipped_frames,
+             "replay_gaps": stats.gaps,
+             "gps_source": daemon.gps.stats,
              "nmea_bad": dict(daemon.nmea.stats.bad_by_kind),
              "nmea_garbage_bytes": daemon.nmea.stats.garbage_bytes}
     return ScenarioResult(outcomes, false_alarms, capture, start_s, facts)

@@ -4,6 +4,16 @@ Frames go out at their recorded times, NMEA (GGA + RMC) at the chosen GPS rate, 
 (``attacks.py``) applied to the GPS positions as they are written. Pacing uses absolute
 deadlines on the given clock, like python-can's MessageSync: each event waits for
 ``start + (t_event − t_first) / speed`` of real time, so waiting errors never accumulate.
+
+A replayer that falls behind (a slow or overloaded machine) must not send what is overdue
+in a burst where the receiver stamps frames itself: SocketCAN and real adapters stamp each
+frame as it arrives, so a burst would squeeze the vehicle's signals in time against the GPS
+epochs, which carry their own UTC — a drive the car never made, and a detector right to
+alarm on it. With ``max_late_s`` set, a frame more than that behind its due time is skipped
+instead (counted, and a run of them kept in ``ReplayStats.gaps``): the unit under test sees a gap
+in the vehicle's signals, which it handles as one, and every frame it does receive is true.
+Skipping frames is also what lets the replayer catch up. GPS epochs are written however late:
+each carries its UTC, from which the daemon places it, so a late write cannot move it.
 """
 
 from __future__ import annotations
@@ -113,17 +123,43 @@ class ReplayStats:
     lateness: list[tuple[float, float]] = field(default_factory=list)
     """(event time from the start, lateness in real seconds) of one event per second of
     drive time: enough to measure drift over an hour in bounded memory."""
+    skipped_frames: int = 0
+    """Frames more than ``max_late_s`` overdue, not sent (``Replayer``)."""
+    gaps: list[tuple[float, float]] = field(default_factory=list)
+    """(first, last) frame time from the start of each run of consecutive skipped frames
+    that spans ``GAP_MIN_S`` or more: a hole in the signals the unit under test may notice
+    (a shorter one is interpolated over). At most ``MAX_GAPS`` are kept, then the last grows."""
+
+    def gap(self, first_s: float, last_s: float) -> None:
+        if last_s - first_s < GAP_MIN_S:
+            return
+        if len(self.gaps) >= MAX_GAPS:
+            first_s = self.gaps.pop()[0]
+        self.gaps.append((first_s, last_s))
+
+
+GAP_MIN_S = 0.1
+MAX_GAPS = 1000
+MAX_LATE_S = 0.05
+"""The default ``max_late_s`` where frames are stamped on arrival. A frame sent this late
+moves the vehicle's signals 50 ms against the GPS: at 3 m/s² that is 0.15 m/s of speed, or
+1.5 cm over a 0.1 s window, inside the calibrated noise. A replayer slower than real time
+(10 % short of 200 frames a second) made the default detector alarm at a take-off without a
+limit, and not with this one (tests/test_replay_late.py)."""
 
 
 class Replayer:
     """Sends events on ``bus`` / ``write_gps`` at their times on ``clock`` (scaled by its rate)."""
 
     def __init__(self, bus: can.BusABC, write_gps: Callable[[bytes], object], clock: Clock,
-                 progress: Callable[[ReplayStats, float], None] | None = None) -> None:
+                 progress: Callable[[ReplayStats, float], None] | None = None,
+                 max_late_s: float | None = None) -> None:
         self.bus = bus
         self.write_gps = write_gps
         self.clock = clock
         self.progress = progress
+        self.max_late_s = max_late_s
+        """Skip a frame more than this behind its due time (real s; None: send it late)."""
         self.stats = ReplayStats()
         self._stopped = False
 
@@ -132,6 +168,8 @@ class Replayer:
 
     def run(self, events: Iterator[Event], start_clock_s: float, first_event_s: float) -> ReplayStats:
         """Replay; event time t is due when the clock reads ``start_clock_s + (t − first)``."""
+        skipping: tuple[float, float] | None = None
+        """The run of frames being skipped: (first, last) time from the start."""
         for event in events:
             if self._stopped:
                 break
@@ -142,6 +180,14 @@ class Replayer:
             late = (self.clock.monotonic() - due) / self.clock.rate
             self.stats.late_s = max(self.stats.late_s, late)
             if event.kind == "can":
+                if self.max_late_s is not None and late > self.max_late_s:
+                    self.stats.skipped_frames += 1
+                    t_rel = event.t_s - first_event_s
+                    skipping = (skipping[0] if skipping else t_rel, t_rel)
+                    continue
+                if skipping is not None:
+                    self.stats.gap(*skipping)
+                    skipping = None
                 msg = event.payload
                 assert isinstance(msg, can.Message)
                 # stamped with its due time: a late send must not squeeze the signal's timing
@@ -159,6 +205,8 @@ class Replayer:
                 if self.progress is not None:
                     self.progress(self.stats, event.t_s - first_event_s)
             self._sample_lateness(event.t_s - first_event_s, due)
+        if skipping is not None:
+            self.stats.gap(*skipping)
         return self.stats
 
     def _sample_lateness(self, t_rel_s: float, due: float) -> None:

@@ -17,7 +17,7 @@ import can
 from gpsguard.frames import FrameCodec
 from gpsguard.runtime.clock import ScaledClock
 from gpsguard_tools import hdd
-from gpsguard_tools.replay import Event, Replayer, ReplayStats
+from gpsguard_tools.replay import GAP_MIN_S, MAX_LATE_S, Event, Replayer, ReplayStats
 from gpsguard_tools.replay_cli import (
     ReplayArgumentError,
     attacked_track,
@@ -54,6 +54,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--delay", type=float, default=0.0,
                         help="wait this many seconds before the first frame (let the unit under "
                              "test start)")
+    parser.add_argument("--max-late-ms", type=float, default=MAX_LATE_S * 1e3,
+                        help="skip a CAN frame that could not be sent within this many ms of its "
+                             "time (the bus stamps it on arrival, so a late one would move the "
+                             "vehicle's signals against the GPS); 0: send every frame, however "
+                             f"late (default {MAX_LATE_S * 1e3:g})")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -64,6 +69,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"gpsguard replay: {exc}", file=sys.stderr)
         return 2
     events_factory, total_s, first_s = source
+    if not args.max_late_ms >= 0:  # NaN too
+        print(f"gpsguard replay: --max-late-ms must be 0 or more, got {args.max_late_ms}",
+              file=sys.stderr)
+        return 2
+    max_late_s = args.max_late_ms / 1e3 if args.max_late_ms > 0 else None
     bus = can.Bus(interface=args.can_interface, channel=args.can_channel, ignore_config=True)
     fd, write = _gps_writer(args)
     stopping = False
@@ -81,13 +91,18 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(args.delay)
         while True:
             clock = ScaledClock(first_s, args.speed)
-            replayer = Replayer(bus, write, clock, None if args.quiet else _progress(total_s))
+            replayer = Replayer(bus, write, clock, None if args.quiet else _progress(total_s),
+                                max_late_s)
             stats = replayer.run(events_factory(), first_s, first_s)
             if not args.quiet:
                 print(f"\r{stats.frames} frames, {stats.epochs} GPS epochs sent; "
                       f"largest lateness {stats.late_s * 1e3:.2f} ms"
                       + (f"; {stats.send_errors} frames failed to send" if stats.send_errors else ""),
                       file=sys.stderr)
+            if stats.skipped_frames:  # said even with --quiet: the replay was not all there
+                print(f"gpsguard replay: {stats.skipped_frames} frames skipped, more than "
+                      f"{args.max_late_ms:g} ms late (this machine could not keep up); "
+                      f"{len(stats.gaps)} gaps of {GAP_MIN_S:g} s or more", file=sys.stderr)
             if stopping or not args.loop:
                 break
     finally:
