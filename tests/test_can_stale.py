@@ -1,16 +1,24 @@
 """The vehicle's CAN frames stop for a while (an ECU off the bus), the GPS goes on: STATUS says
 can_stale, no alarm, and once the frames are back everything is ok again. In-process daemon on
 a virtual bus; the bench (tests/bench/test_can_faults.py) does the same on vcan0 with error
-frames and the link going away."""
+frames and the link going away. And the other way round: a receive thread that stopped
+running for a while (a starved process) is not a silent bus."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
+import can
 import pytest
 
 from gpsguard.frames import DaemonState, FrameCodec
+from gpsguard.runtime import service
+from gpsguard.runtime.assemble import build_daemon
+from gpsguard.runtime.service import CAN_BEHIND_MAX_S
+from gpsguard_tools import demo
 from gpsguard_tools.demo import demo_config_text, run_events
 from gpsguard_tools.replay import Event, drive_events, gps_track
 from gpsguard_tools.synth import synthesize_drive
@@ -42,3 +50,65 @@ def test_silent_can_inputs_report_can_stale_and_never_spoofing(tmp_path: Path) -
     before = [s for t, s in states if 10.0 <= t < SILENT[0]]
     assert before and all(s == DaemonState.OK for s in before), states
     assert not any(s["ACTIVE"] for _, s in result.capture.alerts)
+
+
+STALLS_S = (20.0, 32.0, 44.0)
+STALL_S = 1.6
+"""Drive seconds the daemon's CAN receive thread stops running, at each of ``STALLS_S``."""
+
+
+class StalledReceiver(can.BusABC):
+    """The daemon's bus, whose receive blocks for ``STALL_S`` at each of ``STALLS_S``: the
+    receive thread of a starved process. Frames queue up meanwhile, as in a socket."""
+
+    def __init__(self, inner: can.BusABC, clock: Any) -> None:
+        self.inner = inner
+        self.clock = clock
+        self.start_s = clock.monotonic()
+        self.stalled = 0
+        self.channel_info = "stalled receiver"
+        super().__init__(channel="stalled")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self.stalled < len(STALLS_S) and self.clock.monotonic() - self.start_s >= STALLS_S[self.stalled]:
+            self.stalled += 1
+            time.sleep(STALL_S / self.clock.rate)
+        return self.inner.recv(timeout), False
+
+    def shutdown(self) -> None:
+        self.inner.shutdown()
+        super().shutdown()
+
+
+def _stalled_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> list[tuple[float, int]]:
+    buses: list[StalledReceiver] = []
+
+    def build(config: Any, bus: can.BusABC, clock: Any) -> Any:
+        buses.append(StalledReceiver(bus, clock))
+        return build_daemon(config, buses[-1], clock)
+
+    monkeypatch.setattr(demo, "build_daemon", build)
+    drive = synthesize_drive(21, 1.0)
+    result = run_events(tmp_path, 4.0, lambda ch, port, d: demo_config_text(d, ch, port),
+                        drive_events(drive, gps_track(drive, 10.0), FrameCodec()), [],
+                        announce=False)
+    assert buses[0].stalled == len(STALLS_S)
+    assert not any(s["ACTIVE"] for _, s in result.capture.alerts)
+    return [(t - result.start_s, int(s["STATE"])) for t, s in result.capture.status]
+
+
+@pytest.mark.slow
+def test_a_stalled_receive_thread_is_not_a_silent_bus(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """Epochs wait for the frames a starved receive thread has yet to take, instead of
+    calling the bus stale; the control, without the longer wait, does call it stale."""
+    monkeypatch.setattr(service, "CAN_BEHIND_MAX_S", 0.0)
+    control = _stalled_run(tmp_path / "control", monkeypatch)
+    assert any(s == DaemonState.CAN_STALE for t, s in control if t > 10.0), control
+    monkeypatch.setattr(service, "CAN_BEHIND_MAX_S", CAN_BEHIND_MAX_S)
+    states = _stalled_run(tmp_path / "waits", monkeypatch)
+    after_start = [s for t, s in states if t > 10.0]
+    assert after_start and all(s == DaemonState.OK for s in after_start), states

@@ -31,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -68,7 +69,8 @@ class CanLink:
 
     def __init__(self, bus: can.BusABC, open_bus: Callable[[], can.BusABC] | None,
                  on_frame: Callable[[can.Message], None],
-                 on_event: Callable[[str, Any], None], backoff: Backoff = CAN_BACKOFF) -> None:
+                 on_event: Callable[[str, Any], None], backoff: Backoff = CAN_BACKOFF,
+                 now: Callable[[], float] = time.monotonic) -> None:
         self.bus = bus
         self.open_bus = open_bus
         self.on_frame = on_frame
@@ -77,6 +79,10 @@ class CanLink:
         self.reopens = 0
         self.reopen_failures = 0
         """Fresh buses that could not be opened, over all outages."""
+        self.now = now
+        self.polled_s = -math.inf
+        """When (on ``now``) a receive last returned, with a frame or after its timeout: the
+        last time this thread looked at the bus. Far behind ``now``, the thread has not run."""
         self._outage_s: float | None = None
         """When the current outage began (monotonic s); None while frames flow."""
         self._attempt = 0
@@ -108,8 +114,10 @@ class CanLink:
             try:
                 msg = self.bus.recv(RECV_TIMEOUT_S)
             except (can.CanError, OSError) as exc:
+                self.polled_s = self.now()  # looked, and the bus is not there
                 self._on_failure(exc)
                 continue
+            self.polled_s = self.now()
             if msg is None:
                 self._quiet = True
                 continue

@@ -44,6 +44,16 @@ QUEUE_LIMIT = 10_000
 """Most items waiting in the queue (NMEA reads, errors), and most CAN frames in the inbox."""
 CAN_WAIT_S = 0.25
 """How long a GPS epoch waits for CAN frames up to its time before it goes on without."""
+CAN_BEHIND_MAX_S = 2.0
+"""The most an epoch waits on top of ``CAN_WAIT_S`` while the CAN receiver is behind. A
+starved process (an overloaded gateway) takes frames from the socket late, or not at all
+for a while: the bus is not quiet then, the receiver is. So an epoch waits ``CAN_WAIT_S``
+plus how late the newest frame was taken, and then goes on without its frames only once
+the receive thread has looked at the bus since (``CanLink.polled_s``). A bus that really
+stopped is still called stale, this much later at most."""
+CAN_RECHECK_S = 0.05
+"""While a waiting epoch's time is up but the receive thread has not looked at the bus
+since: how often the loop checks again."""
 CAN_DRAIN_S = 0.25
 """The longest the inbox goes untaken while no GPS epoch arrives (a GPS outage)."""
 
@@ -100,7 +110,8 @@ class Daemon:
                  notifier: SystemdNotifier, gps_stale_s: float, schedule: Schedule,
                  event_ids: Callable[[], str], state_store: StateStore | None = None,
                  reopen_bus: Callable[[], can.BusABC] | None = None) -> None:
-        self.link = CanLink(bus, reopen_bus, self.on_message_received, self._put)
+        self.link = CanLink(bus, reopen_bus, self.on_message_received, self._put,
+                            now=clock.monotonic)
         self.gps = gps
         self.pipeline = pipeline
         self.decoder = decoder
@@ -124,6 +135,8 @@ class Daemon:
         self._reported = DaemonState.STARTING
         self._queue: queue.Queue[tuple[str, Any, float]] = queue.Queue(QUEUE_LIMIT)
         self._inbox: deque[tuple[can.Message, float]] = deque()
+        self._can_behind_s = 0.0
+        """How long after its stamp the newest frame was taken from the socket."""
         self._want_can = False
         """Set by the loop while an epoch waits for CAN: then a frame wakes it."""
         self._deadlines: dict[str, float] = dict.fromkeys(
@@ -204,8 +217,19 @@ class Daemon:
     def _next_wake(self) -> float:
         wake = min(self._deadlines.values())
         if self._waiting:
-            wake = min(wake, self._waiting[0].t_s + CAN_WAIT_S)
+            due = self._waiting[0].t_s + CAN_WAIT_S + min(self._can_behind_s, CAN_BEHIND_MAX_S)
+            now = self.clock.monotonic()
+            wake = min(wake, due if due > now else now + CAN_RECHECK_S)
         return wake
+
+    def _can_given_up(self, placed: PlacedEpoch, now: float) -> bool:
+        """Whether an epoch still without its CAN frames goes on without them (see
+        ``CAN_BEHIND_MAX_S``)."""
+        waited = now - placed.t_s
+        if waited >= CAN_WAIT_S + CAN_BEHIND_MAX_S or (self._can_failing and waited >= CAN_WAIT_S):
+            return True  # waited the longest, or the receiver has said the bus is gone
+        return (waited >= CAN_WAIT_S + min(self._can_behind_s, CAN_BEHIND_MAX_S)
+                and self.link.polled_s >= placed.t_s + CAN_WAIT_S)
 
     def _take_can(self) -> None:
         """Every frame the Notifier has received so far, in order of arrival."""
@@ -261,6 +285,7 @@ class Daemon:
         if msg.is_error_frame:
             self._on_error_frame(msg)
         t_s = self.can_time.update(msg.timestamp, receipt_s)
+        self._can_behind_s = max(0.0, receipt_s - t_s)
         self.recorder.on_can(msg, t_s)
         samples = self.decoder.decode(msg)
         if not samples and self._bad_input_unlogged():
@@ -315,7 +340,7 @@ class Daemon:
         """Epochs whose CAN data has arrived, or that waited long enough, in order."""
         while self._waiting:
             placed = self._waiting[0]
-            if not self.pipeline.can_ready(placed) and now - placed.t_s < CAN_WAIT_S:
+            if not self.pipeline.can_ready(placed) and not self._can_given_up(placed, now):
                 return
             self._waiting.popleft()
             self._process(placed)
