@@ -4,14 +4,22 @@ from __future__ import annotations
 
 import errno
 import logging
+import math
 import queue
 import threading
+import time
 from typing import Any
 
 import can
 import pytest
 
-from gpsguard.runtime.can_link import SOCKETCAN_LOGGER, Backoff, CanLink, controller_errors
+from gpsguard.runtime.can_link import (
+    BACKLOG_S,
+    SOCKETCAN_LOGGER,
+    Backoff,
+    CanLink,
+    controller_errors,
+)
 
 FAST = Backoff(first_s=0.001, max_s=0.004)
 TIMEOUT_S = 10.0
@@ -213,3 +221,39 @@ def error_frame(class_bits: int, data: bytes = bytes(8)) -> can.Message:
 def test_error_frames_say_what_state_the_controller_is_in(msg: can.Message,
                                                           expected: list[str]) -> None:
     assert controller_errors(msg) == expected
+
+
+class SlowBacklogBus(FakeBus):
+    """SocketCAN's stamps (the wall clock): frames, the link going down, then its backlog
+    handed out slowly (a starved process: each past ``BACKLOG_S``), then a frame sent after."""
+
+    def __init__(self) -> None:
+        super().__init__("old", 0, quiet=False)
+        before = time.time()
+        self.steps: list[float | Exception | None] = [
+            before - 0.2, before - 0.1,
+            can.CanOperationError("Error receiving: Network is down", errno.ENETDOWN),
+            before - 0.05, None, before - 0.04, None, math.nan]
+        """A frame's stamp (NaN: now), the error to raise, or None: a long pause first."""
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if not self.steps:
+            return super()._recv_internal(timeout)
+        step = self.steps.pop(0)
+        if step is None:
+            time.sleep(BACKLOG_S + 0.2)
+            step = self.steps.pop(0)
+        if isinstance(step, Exception):
+            raise step
+        assert step is not None  # a pause is followed by a frame
+        stamp = time.time() if math.isnan(step) else step
+        return can.Message(timestamp=stamp, arbitration_id=0x1, data=b"old"), False
+
+
+def test_a_backlog_drained_slowly_does_not_end_the_outage_a_frame_stamped_after_it_does() -> None:
+    link, got, events = run_link(SlowBacklogBus(), None, 5)
+    link.stop()
+    assert len(got) == 5
+    # two backlog frames came more than BACKLOG_S after the error; only the new one ended it
+    assert [kind for kind, _ in events] == ["can_error", "can_recovered"]
+    assert events[1][1] > 2 * BACKLOG_S

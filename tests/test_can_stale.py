@@ -95,6 +95,7 @@ def _stalled_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> list[tuple[
     result = run_events(tmp_path, 4.0, lambda ch, port, d: demo_config_text(d, ch, port),
                         drive_events(drive, gps_track(drive, 10.0), FrameCodec()), [],
                         announce=False)
+    buses[0].shutdown()  # the run shut down the bus inside
     assert buses[0].stalled == len(STALLS_S)
     assert not any(s["ACTIVE"] for _, s in result.capture.alerts)
     return [(t - result.start_s, int(s["STATE"])) for t, s in result.capture.status]

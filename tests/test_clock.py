@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import calendar
 import math
+import time
 from collections import deque
 from datetime import UTC, date, datetime, timedelta
 from pathlib import Path
@@ -24,6 +25,7 @@ from hypothesis import strategies as st
 
 from gpsguard.frames import DaemonState, FrameCodec
 from gpsguard.nmea import NmeaReader, format_rmc, with_checksum
+from gpsguard.runtime.assemble import build_daemon
 from gpsguard.runtime.clock import ScaledClock
 from gpsguard.runtime.timebase import SlidingMin, UtcTracker
 from gpsguard_tools import demo
@@ -241,3 +243,64 @@ def test_sliding_min_is_the_min_of_the_last_window_values(window: int,
         fast.append(op)
         slow.append(op)
         assert fast.min() == min(slow) and len(fast) == len(slow)
+
+
+LAGGED_S = (5.0, 25.0)
+"""Drive seconds (from the start) in which the daemon takes each frame ``LAG_S`` late."""
+LAG_S = 0.5
+
+
+class LaggingReceiver(can.BusABC):
+    """The daemon's bus, whose receive thread runs ``LAG_S`` behind the bus in ``LAGGED_S``:
+    a starved process that still reads every frame, each late. (The demo's clock reads drive
+    time, and the replayer keeps the frames' drive-time stamps.)"""
+
+    def __init__(self, inner: can.BusABC, clock: Any) -> None:
+        self.inner = inner
+        self.clock = clock
+        self.start_s = clock.monotonic()
+        self.lagged = 0
+        self.channel_info = "lagging receiver"
+        super().__init__(channel="lagging")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg = self.inner.recv(timeout)
+        if msg is not None and LAGGED_S[0] <= msg.timestamp - self.start_s < LAGGED_S[1]:
+            self.lagged += 1
+            wait_s = (msg.timestamp + LAG_S - self.clock.monotonic()) / self.clock.rate
+            if wait_s > 0:
+                time.sleep(wait_s)
+        return msg, False
+
+    def shutdown(self) -> None:
+        self.inner.shutdown()
+        super().shutdown()
+
+
+@pytest.mark.slow
+def test_a_receive_thread_running_behind_does_not_move_the_can_mapping(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """For 20 s the daemon takes every frame 0.5 s after its stamp, across the car's
+    take-off at 13 s. The frames' stamps place them, not when they were taken: no alarm.
+    Before, the CAN offset was the smallest delay of the last 200 frames (1 s), so it took
+    the lag in and the speedometer seemed to lag the GPS: a "stop" alarm at the take-off."""
+    buses: list[LaggingReceiver] = []
+
+    def build(config: Any, bus: can.BusABC, clock: Any) -> Any:
+        buses.append(LaggingReceiver(bus, clock))
+        return build_daemon(config, buses[-1], clock)
+
+    monkeypatch.setattr(demo, "build_daemon", build)
+    drive = synthesize_drive(12, 0.75)  # stands for 13 s, then pulls away
+    result = demo.run_events(tmp_path, 2.0,
+                             lambda ch, port, d: demo.demo_config_text(d, ch, port),
+                             drive_events(drive, attacked_track(drive, [], 10.0), FrameCodec()),
+                             [], announce=False)
+    buses[0].shutdown()  # the run shut down the bus inside
+    assert buses[0].lagged > 3000  # 20 s of 200 frames a second, each taken late
+    assert result.false_alarms == 0 and not any(s["ACTIVE"] for _, s in result.capture.alerts)
+    states = [int(s["STATE"]) for t, s in result.capture.status if t - result.start_s > 2.0]
+    assert states and all(s == DaemonState.OK for s in states), states

@@ -45,7 +45,15 @@ BACKOFF_FIRST_S = 0.1
 BACKOFF_MAX_S = 2.0
 RECV_TIMEOUT_S = 0.1
 BACKLOG_S = 1.0
-"""Longer than a socket's receive queue takes to drain after its link went down."""
+"""Longer than a socket's receive queue takes to drain after its link went down, on a
+machine that keeps up; used where the frames' stamps say nothing (not the wall clock)."""
+WALL_STAMPS_S = 60.0
+"""Frames stamped within this of the wall clock are SocketCAN's (the kernel stamps each on
+arrival with the wall clock): one stamped after an outage began is new, however long a
+starved process took to drain the backlog (in the bench VM under load, over 1 s)."""
+BACKLOG_WALL_S = 10.0
+"""With wall-clock stamps, frames are new after this long anyway (the wall clock may have
+been set back meanwhile, and a busy bus never goes quiet)."""
 
 # linux/can/error.h: the class bits of an error frame's id and the controller status byte
 CAN_ERR_CRTL = 0x004
@@ -87,6 +95,9 @@ class CanLink:
         """When the current outage began (monotonic s); None while frames flow."""
         self._attempt = 0
         self._quiet = False
+        self._last_stamp_s = 0.0
+        self._outage_wall_s = math.inf
+        self._wall_stamps = False
         self._original = bus
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -121,22 +132,29 @@ class CanLink:
             if msg is None:
                 self._quiet = True
                 continue
-            if self._outage_s is not None and self._frames_are_new():
+            if self._outage_s is not None and self._is_new(msg):
                 self.on_event("can_recovered", time.monotonic() - self._outage_s)
                 self._outage_s = None
                 self._attempt = 0
+            self._last_stamp_s = msg.timestamp
             self.on_frame(msg)
 
-    def _frames_are_new(self) -> bool:
+    def _is_new(self, msg: can.Message) -> bool:
         """Frames after an error may be ones queued before it (a link that went down still
-        hands out its backlog): new ones come after a quiet receive, a fresh bus, or a while."""
+        hands out its backlog): new ones come after a quiet receive, a fresh bus, stamped
+        after the outage began (SocketCAN's wall-clock stamps), or a while."""
         assert self._outage_s is not None
-        return self._quiet or time.monotonic() - self._outage_s > BACKLOG_S
+        if self._quiet or (self._wall_stamps and msg.timestamp > self._outage_wall_s):
+            return True
+        return time.monotonic() - self._outage_s > (BACKLOG_WALL_S if self._wall_stamps
+                                                     else BACKLOG_S)
 
     def _on_failure(self, exc: Exception) -> None:
         self._quiet = False
         if self._outage_s is None:
             self._outage_s = time.monotonic()
+            self._outage_wall_s = time.time()
+            self._wall_stamps = abs(self._last_stamp_s - self._outage_wall_s) < WALL_STAMPS_S
             self.on_event("can_error", exc)
         if _errno(exc) == errno.ENETDOWN or self.open_bus is None:
             # the link is down (or there is nothing to reopen with): same socket, after a pause

@@ -51,6 +51,12 @@ for a while: the bus is not quiet then, the receiver is. So an epoch waits ``CAN
 plus how late the newest frame was taken, and then goes on without its frames only once
 the receive thread has looked at the bus since (``CanLink.polled_s``). A bus that really
 stopped is still called stale, this much later at most."""
+CAN_OFFSET_FRAMES = 2000
+"""Frames over which the CAN stamps' offset is the smallest delay seen (10 s of two signals
+at 100 Hz), and how many late ones in a row move it. A starved process takes frames late for
+seconds; over a window of 200 (1 s) the offset took that lag in, and the speedometer seemed
+to lag the GPS (a "stop" alarm at a take-off in the bench VM). A clock step still re-maps at
+once (``timebase``); NTP's slew (at most 500 ppm) moves the stamps 5 ms in 10 s."""
 CAN_RECHECK_S = 0.05
 """While a waiting epoch's time is up but the receive thread has not looked at the bus
 since: how often the loop checks again."""
@@ -125,7 +131,7 @@ class Daemon:
         self.nmea = NmeaReader()
         self.states = StateTracker(gps_stale_s)
         self.counters = Counters()
-        self.can_time = OffsetTracker()
+        self.can_time = OffsetTracker(window=CAN_OFFSET_FRAMES, persist=CAN_OFFSET_FRAMES)
         self.last_verdict: Verdict | None = None
         self._waiting: deque[PlacedEpoch] = deque()
         self._can_failing = False
