@@ -1,10 +1,10 @@
 """A replayer that cannot keep up, on a bus that stamps frames on arrival.
 
 SocketCAN (and a real adapter) stamps each frame when it arrives, whatever time the sender
-meant it for. A replayer slower than real time (the emulated bench VM: 1.4 × over its
-schedule in one CI run) then sends the vehicle's frames later and later while the GPS epochs
-keep their own UTC: the daemon sees the speedometer lag the GPS. In that CI run the default
-detector raised a "stop" alarm at the car's take-off (speedometer 0 while the GPS moves).
+meant it for. A replayer slower than real time (the emulated bench VM fell 60 s behind a
+2-minute drive in one CI run) then sends the vehicle's frames later and later while the GPS
+epochs keep their own UTC: the daemon sees the speedometer lag the GPS, and at the car's
+take-off the default detector raises a "stop" alarm (speedometer 0 while the GPS moves).
 ``Replayer.max_late_s`` skips what is overdue instead, so what the daemon receives is true.
 
 Here the bench's situation on the host: a python-can ``virtual`` channel whose sender stamps
