@@ -450,3 +450,29 @@ def test_list_sessions_finds_sessions_sorted(tmp_path: Path) -> None:
         list_sessions([tmp_path / "root" / "not_a_session"])
     with pytest.raises(HddFormatError, match="no such folder"):
         list_sessions([tmp_path / "missing"])
+
+
+def test_a_folder_of_links_to_sessions_is_listed_and_a_link_loop_ends(tmp_path: Path) -> None:
+    drive = make_drive(duration_s=1.0)
+    for name in ("store/a", "store/b"):
+        write_drive(drive, tmp_path / name)
+    picked = tmp_path / "picked"
+    picked.mkdir()
+    (picked / "a").symlink_to(tmp_path / "store" / "a")
+    (picked / "b").symlink_to(tmp_path / "store" / "b")
+    (picked / "a-again").symlink_to(tmp_path / "store" / "a")  # the same session twice
+    (picked / "loop").symlink_to(picked)
+    assert list_sessions([picked]) == [picked / "a", picked / "b"]
+
+
+def test_a_bad_session_folder_is_one_line_and_exit_65_not_a_traceback(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from gpsguard.cli import EX_DATAERR, main
+
+    (tmp_path / "empty").mkdir()
+    for argv in (["calibrate", str(tmp_path / "empty"), "--out", str(tmp_path / "c.json")],
+                 ["evaluate", str(tmp_path / "missing"), "--report-dir", str(tmp_path / "r")]):
+        assert main(argv) == EX_DATAERR
+        err = capsys.readouterr().err
+        assert err.startswith(f"gpsguard {argv[0]}: ") and err.count("\n") == 1, err
+        assert "Traceback" not in err

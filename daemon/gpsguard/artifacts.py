@@ -22,6 +22,7 @@ from gpsguard.core.consistency import ConsistencyCalibration, ErrorModel, Horizo
 from gpsguard.core.detector import Calibration, Detector
 from gpsguard.core.monitor import GPSGUARD, Monitor, MonitorConfig
 from gpsguard.core.predictor import DeadReckoningPredictor, MlpPredictor, ModelFileError, Predictor
+from gpsguard.errors import BadInputError
 
 CALIBRATION_FORMAT = "gpsguard-calibration-1"
 BUNDLED_PROFILES: dict[str, tuple[str, str]] = {
@@ -36,7 +37,7 @@ MAX_N0 = 2**53
 """The adaptive detector's starting count must stay exact as a float (Welford's update)."""
 
 
-class CalibrationFileError(ValueError):
+class CalibrationFileError(BadInputError):
     """A calibration file is missing, malformed or does not fit the model."""
 
 

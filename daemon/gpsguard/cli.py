@@ -11,6 +11,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from gpsguard.errors import BadInputError
+
 # name -> (module, one-line help). Each module defines add_arguments(parser) and run(args).
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("gpsguard.commands.run", "the service: CAN + serial GPS in, alerts and fault log out"),
@@ -30,6 +32,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 EX_USAGE = 64
+EX_DATAERR = 65
 
 
 def _load(name: str) -> object:
@@ -65,7 +68,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return EX_USAGE
-    result = _load(args.command).run(args)  # type: ignore[attr-defined]
+    try:
+        result = _load(args.command).run(args)  # type: ignore[attr-defined]
+    except BadInputError as exc:
+        print(f"gpsguard {args.command}: {exc}", file=sys.stderr)
+        return EX_DATAERR
     return int(result or 0)
 
 

@@ -25,6 +25,7 @@ from cantools.database.can import Message as DbcMessage
 
 from gpsguard.artifacts import bundled_path
 from gpsguard.core.detector import AttackType
+from gpsguard.errors import BadInputError
 
 ALERT = "GPSGUARD_ALERT"
 STATUS = "GPSGUARD_STATUS"
@@ -56,7 +57,7 @@ class DaemonState(IntEnum):
         return self.name.lower()
 
 
-class FrameDefinitionError(ValueError):
+class FrameDefinitionError(BadInputError):
     """The DBC cannot be read or does not describe the frames gpsguard needs."""
 
 

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from gpsguard.core.geo import haversine_m
+from gpsguard.errors import BadInputError
 from gpsguard_tools.drive import F64, Drive
 
 VARIANTS = ("2017", "2018")
@@ -45,7 +46,7 @@ _NUMBER = re.compile(r"\s*[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?\s*")
 _NON_FINITE = re.compile(r"\s*[+-]?(nan|inf|infinity)\s*", re.IGNORECASE)
 
 
-class HddFormatError(ValueError):
+class HddFormatError(BadInputError):
     """A session folder or CSV file that does not follow the HDD format.
 
     ``path`` is the offending file or folder; ``line`` is its 1-based line number, or None when
@@ -96,19 +97,24 @@ def list_sessions(paths: Iterable[str | Path]) -> list[Path]:
     """Session folders named by ``paths``: each a session, or a folder searched for sessions.
 
     A folder is a session when it contains ``general/csv``; the search does not descend into a
-    session. Returns sorted, de-duplicated paths; raises HddFormatError if none is found.
+    session. Symlinked folders are followed (a folder of links to sessions works; a loop is
+    walked once). Returns sorted, de-duplicated paths; raises HddFormatError if none is found.
     """
     found: set[Path] = set()
     given = [Path(p) for p in paths]
     for root in given:
         if not root.is_dir():
             raise _error(root, None, "no such folder")
-        for dirpath, dirnames, _ in os.walk(root):
-            if (Path(dirpath) / "general" / "csv").is_dir():
-                found.add(Path(dirpath))
+        seen: set[str] = set()  # folders followed through symlinks: a loop is walked once
+        for dirpath, dirnames, _ in os.walk(root, followlinks=True):
+            real = os.path.realpath(dirpath)
+            if real in seen or (Path(dirpath) / "general" / "csv").is_dir():
+                if real not in seen:
+                    found.add(Path(dirpath))
                 dirnames.clear()
             else:
                 dirnames.sort()
+            seen.add(real)
     if not found:
         names = ", ".join(str(p) for p in given) or "(no paths given)"
         raise HddFormatError(f"no HDD session (a folder with general/csv/) under: {names}")

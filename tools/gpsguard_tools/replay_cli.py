@@ -21,6 +21,7 @@ from typing import Any
 import can
 import numpy as np
 
+from gpsguard.errors import BadInputError
 from gpsguard.frames import FrameCodec
 from gpsguard_tools import attacks
 from gpsguard_tools.drive import Drive
@@ -31,7 +32,7 @@ from gpsguard_tools.replay import Event, GpsTrack, drive_events, gps_track
 LOG_SUFFIXES = (".log", ".asc", ".blf")
 
 
-class ReplayArgumentError(ValueError):
+class ReplayArgumentError(BadInputError):
     """A --attack or input argument that cannot be used."""
 
 

@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from gpsguard.core.align import GRID_HZ, WINDOW_SAMPLES
 from gpsguard.core.motion import FEATURE_ORDER, FEATURES_PER_SAMPLE
+from gpsguard.errors import BadInputError
 
 N_INPUTS = WINDOW_SAMPLES * FEATURES_PER_SAMPLE
 LAYER_SIZES = (N_INPUTS, 40, 40, 20, 2)
@@ -30,7 +31,7 @@ LAYER_SIZES = (N_INPUTS, 40, 40, 20, 2)
 MODEL_FORMAT = "gpsguard-mlp-1"
 
 
-class ModelFileError(ValueError):
+class ModelFileError(BadInputError):
     """A model file is missing, unreadable or not a gpsguard model."""
 
 
