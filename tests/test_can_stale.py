@@ -7,7 +7,7 @@ running for a while (a starved process) is not a silent bus."""
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +19,7 @@ from gpsguard.runtime import service
 from gpsguard.runtime.assemble import build_daemon
 from gpsguard.runtime.service import CAN_BEHIND_MAX_S
 from gpsguard_tools import demo
-from gpsguard_tools.demo import demo_config_text, run_events
+from gpsguard_tools.demo import ScenarioResult, demo_config_text, run_events
 from gpsguard_tools.replay import Event, drive_events, gps_track
 from gpsguard_tools.synth import synthesize_drive
 
@@ -57,46 +57,65 @@ STALL_S = 1.6
 """Drive seconds the daemon's CAN receive thread stops running, at each of ``STALLS_S``."""
 
 
-class StalledReceiver(can.BusABC):
-    """The daemon's bus, whose receive blocks for ``STALL_S`` at each of ``STALLS_S``: the
-    receive thread of a starved process. Frames queue up meanwhile, as in a socket."""
+class DaemonBus(can.BusABC):
+    """A wrapper around the in-process daemon's bus: sends go through, and each receive goes
+    through ``receive``, which a test overrides to run the receive thread late or not at all."""
 
     def __init__(self, inner: can.BusABC, clock: Any) -> None:
         self.inner = inner
         self.clock = clock
         self.start_s = clock.monotonic()
-        self.stalled = 0
-        self.channel_info = "stalled receiver"
-        super().__init__(channel="stalled")
+        self.channel_info = type(self).__name__
+        super().__init__(channel=self.channel_info)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.inner.send(msg, timeout)
 
+    def receive(self, timeout: float | None) -> can.Message | None:
+        return self.inner.recv(timeout)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if self.stalled < len(STALLS_S) and self.clock.monotonic() - self.start_s >= STALLS_S[self.stalled]:
-            self.stalled += 1
-            time.sleep(STALL_S / self.clock.rate)
-        return self.inner.recv(timeout), False
+        return self.receive(timeout), False
 
     def shutdown(self) -> None:
         self.inner.shutdown()
         super().shutdown()
 
 
-def _stalled_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> list[tuple[float, int]]:
-    buses: list[StalledReceiver] = []
+def run_wrapped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, wrap: type[DaemonBus],
+                events: Iterable[Event], speed: float) -> tuple[DaemonBus, ScenarioResult]:
+    """``run_events`` (no attacks) with the daemon's bus wrapped in ``wrap``."""
+    buses: list[DaemonBus] = []
 
     def build(config: Any, bus: can.BusABC, clock: Any) -> Any:
-        buses.append(StalledReceiver(bus, clock))
+        buses.append(wrap(bus, clock))
         return build_daemon(config, buses[-1], clock)
 
     monkeypatch.setattr(demo, "build_daemon", build)
-    drive = synthesize_drive(21, 1.0)
-    result = run_events(tmp_path, 4.0, lambda ch, port, d: demo_config_text(d, ch, port),
-                        drive_events(drive, gps_track(drive, 10.0), FrameCodec()), [],
-                        announce=False)
+    result = run_events(tmp_path, speed, lambda ch, port, d: demo_config_text(d, ch, port),
+                        events, [], announce=False)
     buses[0].shutdown()  # the run shut down the bus inside
-    assert buses[0].stalled == len(STALLS_S)
+    return buses[0], result
+
+
+class StalledReceiver(DaemonBus):
+    """Receives block for ``STALL_S`` at each of ``STALLS_S``: the receive thread of a starved
+    process. Frames queue up meanwhile, as in a socket."""
+
+    stalled = 0
+
+    def receive(self, timeout: float | None) -> can.Message | None:
+        if self.stalled < len(STALLS_S) and self.clock.monotonic() - self.start_s >= STALLS_S[self.stalled]:
+            self.stalled += 1
+            time.sleep(STALL_S / self.clock.rate)
+        return self.inner.recv(timeout)
+
+
+def _stalled_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> list[tuple[float, int]]:
+    drive = synthesize_drive(21, 1.0)
+    bus, result = run_wrapped(tmp_path, monkeypatch, StalledReceiver,
+                              drive_events(drive, gps_track(drive, 10.0), FrameCodec()), 4.0)
+    assert isinstance(bus, StalledReceiver) and bus.stalled == len(STALLS_S)
     assert not any(s["ACTIVE"] for _, s in result.capture.alerts)
     return [(t - result.start_s, int(s["STATE"])) for t, s in result.capture.status]
 

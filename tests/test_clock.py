@@ -22,10 +22,10 @@ import can
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_can_stale import DaemonBus, run_wrapped
 
 from gpsguard.frames import DaemonState, FrameCodec
 from gpsguard.nmea import NmeaReader, format_rmc, with_checksum
-from gpsguard.runtime.assemble import build_daemon
 from gpsguard.runtime.clock import ScaledClock
 from gpsguard.runtime.timebase import SlidingMin, UtcTracker
 from gpsguard_tools import demo
@@ -250,34 +250,21 @@ LAGGED_S = (5.0, 25.0)
 LAG_S = 0.5
 
 
-class LaggingReceiver(can.BusABC):
-    """The daemon's bus, whose receive thread runs ``LAG_S`` behind the bus in ``LAGGED_S``:
-    a starved process that still reads every frame, each late. (The demo's clock reads drive
-    time, and the replayer keeps the frames' drive-time stamps.)"""
+class LaggingReceiver(DaemonBus):
+    """The daemon's receive thread runs ``LAG_S`` behind the bus in ``LAGGED_S``: a starved
+    process that still reads every frame, each late. (The demo's clock reads drive time, and
+    the replayer keeps the frames' drive-time stamps.)"""
 
-    def __init__(self, inner: can.BusABC, clock: Any) -> None:
-        self.inner = inner
-        self.clock = clock
-        self.start_s = clock.monotonic()
-        self.lagged = 0
-        self.channel_info = "lagging receiver"
-        super().__init__(channel="lagging")
+    lagged = 0
 
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.inner.send(msg, timeout)
-
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+    def receive(self, timeout: float | None) -> can.Message | None:
         msg = self.inner.recv(timeout)
         if msg is not None and LAGGED_S[0] <= msg.timestamp - self.start_s < LAGGED_S[1]:
             self.lagged += 1
             wait_s = (msg.timestamp + LAG_S - self.clock.monotonic()) / self.clock.rate
             if wait_s > 0:
                 time.sleep(wait_s)
-        return msg, False
-
-    def shutdown(self) -> None:
-        self.inner.shutdown()
-        super().shutdown()
+        return msg
 
 
 @pytest.mark.slow
@@ -287,20 +274,11 @@ def test_a_receive_thread_running_behind_does_not_move_the_can_mapping(
     take-off at 13 s. The frames' stamps place them, not when they were taken: no alarm.
     Before, the CAN offset was the smallest delay of the last 200 frames (1 s), so it took
     the lag in and the speedometer seemed to lag the GPS: a "stop" alarm at the take-off."""
-    buses: list[LaggingReceiver] = []
-
-    def build(config: Any, bus: can.BusABC, clock: Any) -> Any:
-        buses.append(LaggingReceiver(bus, clock))
-        return build_daemon(config, buses[-1], clock)
-
-    monkeypatch.setattr(demo, "build_daemon", build)
     drive = synthesize_drive(12, 0.75)  # stands for 13 s, then pulls away
-    result = demo.run_events(tmp_path, 2.0,
-                             lambda ch, port, d: demo.demo_config_text(d, ch, port),
-                             drive_events(drive, attacked_track(drive, [], 10.0), FrameCodec()),
-                             [], announce=False)
-    buses[0].shutdown()  # the run shut down the bus inside
-    assert buses[0].lagged > 3000  # 20 s of 200 frames a second, each taken late
+    bus, result = run_wrapped(tmp_path, monkeypatch, LaggingReceiver,
+                              drive_events(drive, attacked_track(drive, [], 10.0), FrameCodec()),
+                              2.0)
+    assert isinstance(bus, LaggingReceiver) and bus.lagged > 3000  # 20 s of 200 frames a second
     assert result.false_alarms == 0 and not any(s["ACTIVE"] for _, s in result.capture.alerts)
     states = [int(s["STATE"]) for t, s in result.capture.status if t - result.start_s > 2.0]
     assert states and all(s == DaemonState.OK for s in states), states
