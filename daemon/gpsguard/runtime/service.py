@@ -51,12 +51,6 @@ for a while: the bus is not quiet then, the receiver is. So an epoch waits ``CAN
 plus how late the newest frame was taken, and then goes on without its frames only once
 the receive thread has looked at the bus since (``CanLink.polled_s``). A bus that really
 stopped is still called stale, this much later at most."""
-CAN_OFFSET_FRAMES = 2000
-"""Frames over which the CAN stamps' offset is the smallest delay seen (10 s of two signals
-at 100 Hz), and how many late ones in a row move it. A starved process takes frames late for
-seconds; over a window of 200 (1 s) the offset took that lag in, and the speedometer seemed
-to lag the GPS (a "stop" alarm at a take-off in the bench VM). A clock step still re-maps at
-once (``timebase``); NTP's slew (at most 500 ppm) moves the stamps 5 ms in 10 s."""
 CAN_RECHECK_S = 0.05
 """While a waiting epoch's time is up but the receive thread has not looked at the bus
 since: how often the loop checks again."""
@@ -131,7 +125,7 @@ class Daemon:
         self.nmea = NmeaReader()
         self.states = StateTracker(gps_stale_s)
         self.counters = Counters()
-        self.can_time = OffsetTracker(window=CAN_OFFSET_FRAMES, persist=CAN_OFFSET_FRAMES)
+        self.can_time = OffsetTracker()
         self.last_verdict: Verdict | None = None
         self._waiting: deque[PlacedEpoch] = deque()
         self._can_failing = False
@@ -223,10 +217,14 @@ class Daemon:
     def _next_wake(self) -> float:
         wake = min(self._deadlines.values())
         if self._waiting:
-            due = self._waiting[0].t_s + CAN_WAIT_S + min(self._can_behind_s, CAN_BEHIND_MAX_S)
+            due = self._waiting[0].t_s + self._can_wait_s()
             now = self.clock.monotonic()
             wake = min(wake, due if due > now else now + CAN_RECHECK_S)
         return wake
+
+    def _can_wait_s(self) -> float:
+        """How long an epoch waits for its CAN frames now: longer while the receiver is behind."""
+        return CAN_WAIT_S + min(self._can_behind_s, CAN_BEHIND_MAX_S)
 
     def _can_given_up(self, placed: PlacedEpoch, now: float) -> bool:
         """Whether an epoch still without its CAN frames goes on without them (see
@@ -234,8 +232,7 @@ class Daemon:
         waited = now - placed.t_s
         if waited >= CAN_WAIT_S + CAN_BEHIND_MAX_S or (self._can_failing and waited >= CAN_WAIT_S):
             return True  # waited the longest, or the receiver has said the bus is gone
-        return (waited >= CAN_WAIT_S + min(self._can_behind_s, CAN_BEHIND_MAX_S)
-                and self.link.polled_s >= placed.t_s + CAN_WAIT_S)
+        return waited >= self._can_wait_s() and self.link.polled_s >= placed.t_s + CAN_WAIT_S
 
     def _take_can(self) -> None:
         """Every frame the Notifier has received so far, in order of arrival."""

@@ -58,7 +58,13 @@ class SlidingMin:
 class OffsetTracker:
     """Sliding-minimum estimate of ``receive − source`` for one time source."""
 
-    def __init__(self, window: int = 200, jump_s: float = 1.0, persist: int = 10) -> None:
+    def __init__(self, window: int = 2000, jump_s: float = 1.0, persist: int = 2000) -> None:
+        """``window``: observations over which the offset is the smallest delay seen;
+        ``persist``: late ones in a row that move it. The defaults are the CAN stamps': 10 s
+        of two signals at 100 Hz. A starved process takes frames late for seconds; over a
+        window of 200 (1 s) the offset took that lag in, and the speedometer seemed to lag
+        the GPS (a "stop" alarm at a take-off in the bench VM). A clock step still re-maps at
+        once; NTP's slew (at most 500 ppm) moves the stamps 5 ms in 10 s."""
         self.window = window
         self.jump_s = jump_s
         self.persist = persist
