@@ -4,6 +4,7 @@ from, and the horizons' separate σ for comparisons across a GPS gap."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ from gpsguard.core.consistency import (
     HorizonLimits,
 )
 from gpsguard.core.detector import Calibration, Detector
-from gpsguard.core.monitor import Monitor, receiver_learning
+from gpsguard.core.monitor import RECOVER_AFTER, Monitor, receiver_learning
 from gpsguard.core.reference import OdometryReference, ReferenceConfig
 from gpsguard_tools.calibrate import receiver_error
 from gpsguard_tools.calibrate_consistency import ConsistencySamples, fit_error_model
@@ -110,6 +111,23 @@ def test_a_jump_the_filter_cannot_explain_teaches_it_nothing() -> None:
     jumped = drive(FILTERED, 300.0, jump=(299.95, 8.0, 8.0))
     assert jumped.heading_rad == pytest.approx(quiet.heading_rad, abs=1e-9)
     assert jumped.scale == pytest.approx(quiet.scale, abs=1e-9)
+
+
+def test_a_heading_initialised_far_off_is_started_again_not_locked_out() -> None:
+    # 30° off (a heading initialised across a multipath jump): the gate rejects every
+    # course as a jump, so without the restart the filter never learns it
+    kw = dict(heading_offset_rad=math.radians(30.0), seconds=60.0)
+    locked = [drive(FILTERED, seed=s, **kw) for s in range(3)]  # type: ignore[arg-type]
+    recovering = replace(FILTERED, recover_after=RECOVER_AFTER)
+    restarted = [drive(recovering, seed=s, **kw) for s in range(3)]  # type: ignore[arg-type]
+    assert min(heading_error_deg(r) for r in locked) > 20.0
+    assert max(heading_error_deg(r) for r in restarted) < 1.0
+    # the monitor's own reference restarts; a single jump is still only rejected
+    assert Monitor(Detector(Calibration(2.8, 27.0, 0.55, 0.31, 50_000, reference_noise_m=0.45))
+                   ).reference.config.recover_after == RECOVER_AFTER
+    quiet = drive(recovering, 300.0)
+    jumped = drive(recovering, 300.0, jump=(299.95, 8.0, 8.0))
+    assert jumped.heading_rad == pytest.approx(quiet.heading_rad, abs=1e-9)
 
 
 def test_receiver_error_from_standstill_fixes() -> None:

@@ -157,6 +157,11 @@ GPSGUARD = GPSGUARD_LATCHED
 """gpsguard's default (the daemon, the demo, the ``gpsguard`` row of evaluate)."""
 
 
+RECOVER_AFTER = 3
+"""The monitor's reference starts its heading again after this many courses in a row
+rejected to the same side (``ReferenceConfig.recover_after``; only with the filter)."""
+
+
 def receiver_learning(cal: Calibration) -> dict[str, float]:
     """The ``ReferenceConfig`` fields a calibration sets for its receiver: the summed
     learning's baseline and, for a metre-level receiver, the filter's receiver error."""
@@ -180,8 +185,9 @@ class Monitor:
                  config: MonitorConfig | None = None,
                  consistency: ConsistencyCalibration | None = None) -> None:
         self.detector = detector
-        receiver = receiver_learning(detector.calibration)
-        self.reference = reference or OdometryReference(ReferenceConfig(**receiver))
+        receiver: dict[str, Any] = receiver_learning(detector.calibration)
+        self.reference = reference or OdometryReference(
+            ReferenceConfig(**receiver, recover_after=RECOVER_AFTER))
         self.config = config or MonitorConfig()
         self.consistency: ConsistencyCheck | None = None
         if self.config.consistency is not None:
@@ -395,13 +401,21 @@ class Monitor:
         """Position steps that may jump back (``core.steps``). Returns whether this fix's
         anomaly is held back, the jump to take off the fix for the horizons, and the type
         of an alarm to raise now (NONE: none)."""
-        if self._steps is None or self._alarm is not AttackType.NONE \
-                or not verdict.heading_known:
+        if self._steps is None or self._alarm is not AttackType.NONE:
             if self._steps is not None:
                 self._steps.reset()
             return False, (0.0, 0.0), AttackType.NONE
-        err = (verdict.gps_en[0] - verdict.predicted_en[0],
-               verdict.gps_en[1] - verdict.predicted_en[1])
+        gps = verdict.gps_en
+        if verdict.heading_known:
+            err = (gps[0] - verdict.predicted_en[0], gps[1] - verdict.predicted_en[1])
+        else:
+            # no heading yet: the length check's error, along the GPS displacement (a
+            # standing car's is the displacement itself; a jump on the move mostly shows
+            # along the track, and its return undoes it there)
+            length = math.hypot(*gps)
+            along = verdict.displacement_error_m * math.copysign(1.0, length - math.hypot(
+                *verdict.predicted_en))
+            err = (along * gps[0] / length, along * gps[1] / length) if length > 0 else (0.0, 0.0)
         out = self._steps.judge(fix.t_s, err, decision.by_motion, verdict.anomalous,
                                 verdict.attack)
         return out.held, out.jump_en, out.raised

@@ -16,6 +16,10 @@ calibration) the fixed gains give way to ``ReferenceFilter``, a Kalman filter wh
 follows the receiver's error: with fixed gains per summed epoch, a consumer receiver's
 course noise (degrees over a 14 m baseline) drove the learnt gyro bias to ±0.7 deg/s and
 the dead reckoning off by 3-6 % of the distance (median; 20 % at the 95th percentile).
+The filter's gate rejects a course it cannot explain (a multipath jump); a heading
+initialised across such a jump would have every later course rejected, so the monitor's
+reference starts its heading again after ``recover_after`` rejections in a row to the same
+side (a jump goes one way and comes back) — only until it has accepted as many in a row.
 """
 
 from __future__ import annotations
@@ -76,6 +80,14 @@ class ReferenceConfig:
     gate_sigmas: float = 4.0
     """Filter: a displacement whose course or length is off by more than this many σ of
     its expected error is not learnt from."""
+    recover_after: int = 0
+    """Filter: until the heading is confirmed (this many courses accepted in a row since it
+    was initialised), this many summed displacements in a row whose course the gate
+    rejected, all off to the same side, mean the heading is wrong rather than the GPS (an
+    initialisation across a multipath jump: the gate then rejects every later
+    correction), and the filter starts again from the latest one's course. Once confirmed,
+    never: a spoofer who turns the track must not teach it. 0 = never (the consistency
+    check's slow reference)."""
 
 
 class OdometryReference:
@@ -173,8 +185,11 @@ class OdometryReference:
         if min(gps_len, pred_len) < max(cfg.min_course_baseline_m, cfg.min_scale_baseline_m):
             return
         heading, bias, yaw_scale, ratio = self.filter.update(gps_en, pred_en, duration_s)
-        bound = math.radians(cfg.max_heading_rate_dps) * duration_s
-        self.heading_rad += min(bound, max(-bound, heading))
+        if self.filter.recovered:
+            self.heading_rad = math.remainder(self.heading_rad + heading, math.tau)
+        else:
+            bound = math.radians(cfg.max_heading_rate_dps) * duration_s
+            self.heading_rad += min(bound, max(-bound, heading))
         limit = math.radians(cfg.max_bias_dps)
         self.bias_rps = min(limit, max(-limit, self.bias_rps + bias))
         self.yaw_scale = min(cfg.scale_max, max(cfg.scale_min, self.yaw_scale + yaw_scale))
@@ -205,7 +220,6 @@ class OdometryReference:
             self.filter = ReferenceFilter(self.config)
 
 
-
 class ReferenceFilter:
     """A Kalman filter on the reference's errors, learning from summed GPS displacements.
 
@@ -233,6 +247,15 @@ class ReferenceFilter:
                           config.initial_bias_sigma_rps ** 2,
                           config.initial_yaw_scale_sigma ** 2])
         self.p_scale = config.initial_scale_sigma ** 2
+        self.rejected = 0
+        """Courses rejected in a row, all off to the side ``_rejected_side``."""
+        self._rejected_side = 0.0
+        self.accepted = 0
+        """Courses accepted in a row since the heading was (re)initialised."""
+        self.confirmed = False
+        """``recover_after`` courses were accepted in a row: no restart any more."""
+        self.recovered = False
+        """The last update started the heading again (``ReferenceConfig.recover_after``)."""
 
     def update(self, gps_en: tuple[float, float], pred_en: tuple[float, float],
                duration_s: float) -> tuple[float, float, float, float]:
@@ -256,12 +279,29 @@ class ReferenceFilter:
         course = math.remainder(math.atan2(gps_en[1], gps_en[0])
                                 - math.atan2(pred_en[1], pred_en[0]), math.tau)
         dx = np.zeros(3)
+        self.recovered = False
         # a displacement the filter's own error cannot explain (a multipath jump the
         # checks let through) teaches nothing
         if course ** 2 <= cfg.gate_sigmas ** 2 * innovation_var:
             gain = ph / innovation_var
             dx = gain * course
             self.p = self.p - np.outer(gain, ph)
+            self.rejected = 0
+            self.accepted += 1
+            self.confirmed = self.confirmed or self.accepted >= cfg.recover_after
+        else:
+            side = math.copysign(1.0, course)
+            self.rejected = self.rejected + 1 if side == self._rejected_side else 1
+            self._rejected_side = side
+            self.accepted = 0
+            if 0 < cfg.recover_after <= self.rejected and not self.confirmed:
+                # the heading, not the GPS: a multipath jump goes one way and comes back
+                dx[0] = course
+                self.p[0, :] = 0.0
+                self.p[:, 0] = 0.0
+                self.p[0, 0] = max(cfg.initial_heading_sigma_rad ** 2, r)
+                self.rejected = 0
+                self.recovered = True
         self.p_scale += cfg.scale_walk_per_m * pred_len
         ratio_error = gps_len / pred_len - 1.0
         ratio = 1.0

@@ -5,7 +5,9 @@ jumps by metres, then jumps back. Per epoch that is one displacement error of +J
 seconds later, one of about −J; both are far over the thresholds, and a per-epoch alarm
 would fire twice for what the receiver's own error explains. ``StepHold`` holds such a
 step back: the first epoch a displacement, speed or adaptive check flags (with no alarm
-up) starts a *hold* with jump J = that epoch's error vector (GPS − predicted). Then:
+up) starts a *hold* with jump J = that epoch's error vector (GPS − predicted; before any
+heading is known, the length check's error along the GPS displacement — a standing car's
+is the displacement itself). Then:
 
 - J then follows the position: every later epoch's error is added to it;
 - an epoch flagged with an error that cancels J, or the latest flagged step, ends the
