@@ -46,18 +46,20 @@ WIDE = Calibration(displacement_threshold_m=5.0, speed_threshold_mps=5.0, mu0_m=
 
 
 def straight_drive(monitor: Monitor, seconds: float,
-                   offset: Callable[[float], tuple[float, float]]) -> list[Verdict]:
-    """East at 10 m/s on a perfect GPS plus ``offset(t)``; one verdict per 0.1 s epoch."""
+                   offset: Callable[[float], tuple[float, float]],
+                   stand_s: float = 0.0) -> list[Verdict]:
+    """East at 10 m/s on a perfect GPS plus ``offset(t)``; one verdict per 0.1 s epoch.
+    ``stand_s``: the car stands that long from the start of the drive (no heading known)."""
     fe, dr = MotionFrontEnd(), DeadReckoningPredictor()
-    speed = np.full(10, SPEED_MPS)
+    moving, standing = np.full(10, SPEED_MPS), np.zeros(10)
     yaw = np.zeros(10)
     verdicts = []
     for k in range(1, int(seconds * 10) + 1):
         t = 0.1 * k
-        motion = fe.process(speed, yaw)
+        motion = fe.process(standing if t <= stand_s else moving, yaw)
         oe, on = offset(t)
         v = monitor.update(motion, dr.predict_body(motion.features),
-                           GpsFix(t, SPEED_MPS * t + oe, on))
+                           GpsFix(t, SPEED_MPS * max(0.0, t - stand_s) + oe, on))
         if v is not None:
             verdicts.append(v)
     return verdicts

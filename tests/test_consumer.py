@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_consistency import straight_drive  # east at 10 m/s, 10 Hz fixes + an offset
+from test_consistency import straight_drive  # east at 10 m/s (after a standstill), 10 Hz fixes
 
 from gpsguard.artifacts import (
     BUNDLED_PROFILES,
@@ -24,9 +24,7 @@ from gpsguard.artifacts import (
 from gpsguard.config import ConfigError, load_config
 from gpsguard.core.consistency import ConsistencyCalibration, ErrorModel, HorizonLimits
 from gpsguard.core.detector import AttackType, Calibration, Detector
-from gpsguard.core.monitor import GPSGUARD_LATCHED, GpsFix, Monitor, Verdict
-from gpsguard.core.motion import MotionFrontEnd
-from gpsguard.core.predictor import DeadReckoningPredictor
+from gpsguard.core.monitor import GPSGUARD_LATCHED, Monitor
 from gpsguard.core.reference import OdometryReference, ReferenceConfig
 from gpsguard.core.steps import StepHold
 from gpsguard_tools.calibrate_consistency import ConsistencySamples, fit_error_model
@@ -192,37 +190,19 @@ def test_only_a_step_beyond_the_clean_bound_can_jump_back() -> None:
     assert out.jumped_back_after_s is None and hold.holding
 
 
-def drive_off(monitor: Monitor, stand_s: float, seconds: float,
-              offset: Callable[[float], tuple[float, float]]) -> list[Verdict]:
-    """A car standing ``stand_s`` from the start of the drive (no heading known), then
-    east at 10 m/s; a perfect GPS plus ``offset(t)``, one verdict per 0.1 s epoch."""
-    fe, dr = MotionFrontEnd(), DeadReckoningPredictor()
-    verdicts, east = [], 0.0
-    for k in range(1, int(seconds * 10) + 1):
-        t = 0.1 * k
-        speed = 0.0 if t <= stand_s else 10.0
-        east += speed * 0.1
-        motion = fe.process(np.full(10, speed), np.zeros(10))
-        oe, on = offset(t)
-        v = monitor.update(motion, dr.predict_body(motion.features), GpsFix(t, east + oe, on))
-        if v is not None:
-            verdicts.append(v)
-    return verdicts
-
-
 @pytest.mark.parametrize("at_s, east_m, north_m", [
     (5.0, 6.0, -5.0),   # at the drive's first standstill
     (10.3, 8.0, 0.0),   # at the drive-off, along the road, the heading not yet known
 ])
 def test_a_multipath_jump_before_the_heading_is_known_raises_no_alarm(
         at_s: float, east_m: float, north_m: float) -> None:
-    verdicts = drive_off(monitor(), 10.0, 40.0, jump(at_s, 2.0, east_m, north_m))
+    verdicts = straight_drive(monitor(), 40.0, jump(at_s, 2.0, east_m, north_m), stand_s=10.0)
     flagged = [v for v in verdicts if v.anomalous]
     assert flagged and not flagged[0].heading_known  # the per-epoch verdict still says so
     assert not any(v.alarm for v in verdicts)
     # the control: without the step hold the same jump and its return are alarms
-    unheld = drive_off(monitor(replace(CONSUMER, step_revert_s=0.0)), 10.0, 40.0,
-                       jump(at_s, 2.0, east_m, north_m))
+    unheld = straight_drive(monitor(replace(CONSUMER, step_revert_s=0.0)), 40.0,
+                            jump(at_s, 2.0, east_m, north_m), stand_s=10.0)
     assert any(v.alarm for v in unheld)
 
 
@@ -230,7 +210,7 @@ def test_a_fake_drive_off_before_the_heading_is_known_still_alarms() -> None:
     # the GPS accelerates north at 1 m/s² from 5 s while the car stands: a step held
     # back is not undone and the flagged epochs go on (9.4 s, as before steps were held here)
     walk = lambda t: (0.0, 0.5 * max(0.0, t - 5.0) ** 2)  # noqa: E731
-    verdicts = drive_off(monitor(), 30.0, 12.0, walk)
+    verdicts = straight_drive(monitor(), 12.0, walk, stand_s=30.0)
     first = next(v for v in verdicts if v.alarm)
     assert not first.heading_known and first.t_s < 10.0
     assert all(v.alarm for v in verdicts if v.t_s >= first.t_s)
