@@ -47,11 +47,12 @@ WIDE = Calibration(displacement_threshold_m=5.0, speed_threshold_mps=5.0, mu0_m=
 
 def straight_drive(monitor: Monitor, seconds: float,
                    offset: Callable[[float], tuple[float, float]],
-                   stand_s: float = 0.0) -> list[Verdict]:
+                   stand_s: float = 0.0, speedometer: float = 1.0) -> list[Verdict]:
     """East at 10 m/s on a perfect GPS plus ``offset(t)``; one verdict per 0.1 s epoch.
-    ``stand_s``: the car stands that long from the start of the drive (no heading known)."""
+    ``stand_s``: the car stands that long from the start of the drive (no heading known);
+    ``speedometer``: it reads this many times the true speed."""
     fe, dr = MotionFrontEnd(), DeadReckoningPredictor()
-    moving, standing = np.full(10, SPEED_MPS), np.zeros(10)
+    moving, standing = np.full(10, SPEED_MPS * speedometer), np.zeros(10)
     yaw = np.zeros(10)
     verdicts = []
     for k in range(1, int(seconds * 10) + 1):

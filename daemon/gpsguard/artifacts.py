@@ -18,7 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from gpsguard.core.consistency import ConsistencyCalibration, ErrorModel, HorizonLimits
+from gpsguard.core.consistency import (
+    ConsistencyCalibration,
+    ErrorModel,
+    HorizonLimits,
+    OdometerModel,
+)
 from gpsguard.core.detector import Calibration, Detector
 from gpsguard.core.monitor import GPSGUARD, Monitor, MonitorConfig
 from gpsguard.core.predictor import DeadReckoningPredictor, MlpPredictor, ModelFileError, Predictor
@@ -211,11 +216,24 @@ def consistency_from_dict(section: Any, where: str) -> ConsistencyCalibration:
         limits.append(HorizonLimits(_number(h, "horizon_s", at, positive=True),
                                     _number(h, "z_threshold", at, positive=True),
                                     _number(h, "cusum_slack", at),
-                                    _number(h, "cusum_threshold", at, positive=True)))
+                                    _number(h, "cusum_threshold", at, positive=True),
+                                    # optional (files from before the odometer check: none)
+                                    (_number(h, "odometer_threshold", at, positive=True)
+                                     if "odometer_threshold" in h else math.inf)))
     spans = [h.horizon_s for h in limits]
     if spans != sorted(set(spans)):
         raise CalibrationFileError(f"{where}.horizons: horizon_s must increase, got {spans}")
-    return ConsistencyCalibration(model, tuple(limits))
+    odometer = None
+    if "odometer" in section:
+        at = f"{where}.odometer"
+        o = section["odometer"]
+        if not isinstance(o, dict):
+            raise CalibrationFileError(f"{at}: must be an object")
+        odometer = OdometerModel(_number(o, "noise_m", at, positive=True),
+                                 _number(o, "distance_sigma", at), _number(o, "learn_var", at),
+                                 _number(o, "persist_s", at), _number(o, "wander_m", at),
+                                 _number(o, "wander_tau_s", at))
+    return ConsistencyCalibration(model, tuple(limits), odometer)
 
 
 def _number(section: dict[str, Any], key: str, where: str, positive: bool = False) -> float:

@@ -155,7 +155,7 @@ def clean_errors(drive: PreparedDrive, predictor: Predictor,
     times: list[float] = []
     epochs: list[int] = []
     err: list[tuple[float, float]] = []
-    horizon: list[tuple[float, float, float, float, float, float]] = []
+    horizon: list[tuple[float, ...]] = []
     judged: list[tuple[float, float, float, float, float]] = []
     nan = math.nan
     for k, motion, verdict in monitor_verdicts(monitor, drive, predict_bodies(drive, predictor),
@@ -174,13 +174,15 @@ def clean_errors(drive: PreparedDrive, predictor: Predictor,
             err.append((nan, nan))
         if monitor.last_consistency is not None:
             horizon += [(h.horizon_s, h.residual_m, h.distance_m, h.lever_m_s, h.age_s,
-                         float(h.across_gap)) for h in monitor.last_consistency.horizons]
+                         float(h.across_gap), h.along_residual_m, h.odometer_m, h.learnt_m,
+                         verdict.t_s) for h in monitor.last_consistency.horizons]
         if motion.stationary:
             still.extend(verdict.gps_en)
-    h = np.asarray(horizon, dtype=float).reshape(-1, 6)
+    h = np.asarray(horizon, dtype=float).reshape(-1, 10)
     j = np.asarray(judged, dtype=float).reshape(-1, 5)
     samples = ConsistencySamples(drive.name, h[:, 0], h[:, 1], h[:, 2], h[:, 3], j[:, 0],
-                                 j[:, 1:3], j[:, 3:5], h[:, 4], h[:, 5] > 0)
+                                 j[:, 1:3], j[:, 3:5], h[:, 4], h[:, 5] > 0, h[:, 6], h[:, 7],
+                                 h[:, 8], h[:, 9])
     return CleanErrors(drive.name, np.asarray(disp), np.asarray(speed), np.asarray(still),
                        np.asarray(offsets), np.asarray(moved), samples, np.asarray(times),
                        np.asarray(err, dtype=float).reshape(-1, 2), np.asarray(epochs, dtype=int))
@@ -326,22 +328,27 @@ def _thresholds(errors: Sequence[CleanErrors], predictor: Predictor) -> dict[str
 
 
 def consistency(errors: Sequence[CleanErrors], noise_m: float,
-                receiver_errors: bool = True) -> dict[str, Any]:
+                receiver_errors: bool = True, persist_s: float = 0.0) -> dict[str, Any]:
     """The calibration's ``consistency`` section (see ``calibrate_consistency``); the
-    receiver's wandering error is fitted only with ``receiver_errors``."""
+    receiver's wandering error is fitted only with ``receiver_errors``; the along-track
+    check's comparisons count after ``persist_s`` over their thresholds."""
     from gpsguard.core.consistency import ConsistencyCalibration
     from gpsguard_tools.calibrate_consistency import (
         MARKOV_TAUS_S,
         RECEIVER_SLACK_PERCENTILE,
         consistency_section,
         fit_error_model,
+        fit_odometer_model,
         horizon_limits,
     )
 
     samples = [e.consistency for e in errors]
     model = fit_error_model(samples, noise_m, MARKOV_TAUS_S if receiver_errors else ())
     slack = RECEIVER_SLACK_PERCENTILE if receiver_errors else None
-    cal = ConsistencyCalibration(model, horizon_limits(samples, model, loso_margin, slack))
+    odometer = fit_odometer_model(samples, persist_s,
+                                  MARKOV_TAUS_S if receiver_errors else ())
+    cal = ConsistencyCalibration(model, horizon_limits(samples, model, loso_margin, slack,
+                                                       odometer), odometer)
     return consistency_section(cal, samples)
 
 

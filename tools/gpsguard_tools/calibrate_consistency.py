@@ -24,12 +24,20 @@ r between GPS and dead-reckoning, the distance d and the bias lever L since the 
   clean sessions scatter far more than their z maxima.
 - The latched track (dead-reckoning with the learning reference) error per metre, from
   windows of ``TRACK_WINDOWS_S`` over the clean drives: the 95th percentile of r/d.
+- The along-track check against the odometer (``OdometerModel``): a non-negative
+  least-squares fit of the along-track residual a² on (1, 1 − exp(−age/τ), D², D²/D_learnt),
+  τ the best fit of ``MARKOV_TAUS_S`` (for a receiver with a wandering error), over all
+  horizons' comparisons (not across a gap), scaled so that the 95th percentile of |a|/σ_a
+  is 1; ``persist_s`` = the calibration's ``step_revert_s`` (a multipath step lasts no
+  longer); per horizon the threshold is the margin (as for z) × the largest clean |a|/σ_a
+  that lasted ``persist_s`` (the minimum over every such stretch).
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -37,7 +45,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gpsguard.core.consistency import ConsistencyCalibration, ErrorModel, HorizonLimits
+from gpsguard.core.consistency import (
+    ConsistencyCalibration,
+    ErrorModel,
+    HorizonLimits,
+    OdometerModel,
+)
 
 HORIZONS_S = (10.0, 60.0)
 MARKOV_TAUS_S = (15.0, 30.0, 60.0, 120.0, 240.0)
@@ -57,13 +70,14 @@ is this percentile of the clean z instead: with slack at 0.9 × a z threshold of
 the CUSUM only ever saw what the z test sees, and a 0.5 m/s drift (z 1.5-2.5 for tens of
 seconds against the consumer model) never summed up."""
 UNIT_MODEL = ErrorModel(1.0, 0.0, 0.0, 0.0)
+UNIT_ODOMETER = OdometerModel(1.0, 0.0, 0.0)
 
 
 def observing_calibration() -> ConsistencyCalibration:
     """Unit σ and no thresholds: the check only measures."""
     inf = math.inf
     return ConsistencyCalibration(UNIT_MODEL, tuple(HorizonLimits(h, inf, inf, inf)
-                                                    for h in HORIZONS_S))
+                                                    for h in HORIZONS_S), UNIT_ODOMETER)
 
 
 @dataclass
@@ -85,6 +99,18 @@ class ConsistencySamples:
 
     across_gap: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
     """Per horizon sample: the fix compared with is from before a GPS gap; empty = none."""
+    along_residual_m: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    """Per horizon sample: the along-track residual against the odometer (NaN: none)."""
+    odometer_m: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    learnt_m: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    sample_t_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    """Per horizon sample: the time of the fix judged."""
+
+    def along(self) -> NDArray[np.bool_]:
+        """Which horizon samples have an along-track comparison."""
+        if self.along_residual_m.size != self.horizon_s.size:
+            return np.zeros(self.horizon_s.size, dtype=bool)
+        return np.isfinite(self.along_residual_m)
 
     def ages(self) -> NDArray[np.float64]:
         return self.age_s if self.age_s.size == self.horizon_s.size else self.horizon_s
@@ -97,9 +123,14 @@ class ConsistencySamples:
     def regular(self) -> ConsistencySamples:
         """These samples without the comparisons across a GPS gap."""
         keep = ~self.gaps()
-        return replace(self, horizon_s=self.horizon_s[keep], residual_m=self.residual_m[keep],
-                       distance_m=self.distance_m[keep], lever_m_s=self.lever_m_s[keep],
-                       age_s=self.ages()[keep], across_gap=np.zeros(int(keep.sum()), dtype=bool))
+        out = replace(self, horizon_s=self.horizon_s[keep], residual_m=self.residual_m[keep],
+                      distance_m=self.distance_m[keep], lever_m_s=self.lever_m_s[keep],
+                      age_s=self.ages()[keep], across_gap=np.zeros(int(keep.sum()), dtype=bool))
+        if self.along_residual_m.size == self.horizon_s.size:
+            out = replace(out, along_residual_m=self.along_residual_m[keep],
+                          odometer_m=self.odometer_m[keep], learnt_m=self.learnt_m[keep],
+                          sample_t_s=self.sample_t_s[keep])
+        return out
 
 
 def _nonnegative_fit(a: NDArray[np.float64],
@@ -198,12 +229,75 @@ def track_distance_sigma(samples: Sequence[ConsistencySamples]) -> float:
     return float(np.percentile(ratios, 95)) if ratios else 0.01
 
 
+def fit_odometer_model(samples: Sequence[ConsistencySamples], persist_s: float,
+                       wander_taus_s: Sequence[float] = ()) -> OdometerModel | None:
+    """The along-track model of the module docstring (None: no comparison to fit);
+    the wandering error's τ is the best fit of ``wander_taus_s`` (none: no such term)."""
+    kept = [s.regular() for s in samples]
+    sel = [s.along() for s in kept]
+    a = np.concatenate([s.along_residual_m[m] for s, m in zip(kept, sel, strict=True)])
+    if a.size < 10:
+        return None
+    d = np.concatenate([s.odometer_m[m] for s, m in zip(kept, sel, strict=True)])
+    learnt = np.concatenate([s.learnt_m[m] for s, m in zip(kept, sel, strict=True)])
+    age = np.concatenate([s.ages()[m] for s, m in zip(kept, sel, strict=True)])
+    fits = []
+    for tau in (*wander_taus_s, 0.0):
+        wander = -2.0 * np.expm1(-age / tau) if tau > 0.0 else np.zeros(a.size)
+        c, cost = _nonnegative_fit(np.stack([np.ones(a.size), wander, d ** 2,
+                                             d ** 2 / learnt], axis=1), a ** 2)
+        fits.append((cost, tau, c))
+    _, tau, c = min(fits, key=lambda f: f[0])
+    if c[0] <= 0.0:  # a noise floor is needed: σ_a must not vanish at a standstill
+        c[0] = float(np.percentile(a ** 2, 5))
+    model = OdometerModel(math.sqrt(c[0]), math.sqrt(c[2]), float(c[3]), persist_s,
+                          math.sqrt(c[1]), tau if c[1] > 0.0 else 0.0)
+    k = float(np.percentile(np.abs(a) / _along_sigma(model, d, learnt, age), 95))
+    return replace(model, noise_m=model.noise_m * k, distance_sigma=model.distance_sigma * k,
+                   learn_var=model.learn_var * k * k, wander_m=model.wander_m * k)
+
+
+def _along_sigma(model: OdometerModel, odometer_m: NDArray[np.float64],
+                 learnt_m: NDArray[np.float64], age_s: NDArray[np.float64]
+                 ) -> NDArray[np.float64]:
+    return np.array([model.sigma_m(d, n, a) for d, n, a in zip(odometer_m, learnt_m, age_s,
+                                                                strict=True)])
+
+
+def persistent_along_z(s: ConsistencySamples, horizon_s: float,
+                       model: OdometerModel) -> NDArray[np.float64]:
+    """One session's along-track z over one horizon, each the least over the last
+    ``persist_s`` (what the check holds against its threshold); 0 where not compared."""
+    sel = (s.horizon_s == horizon_s) & s.along() & ~s.gaps()
+    if not sel.any():
+        return np.zeros(0)
+    t = s.sample_t_s[sel]
+    z = np.abs(s.along_residual_m[sel]) / _along_sigma(model, s.odometer_m[sel],
+                                                       s.learnt_m[sel], s.ages()[sel])
+    if model.persist_s <= 0.0:
+        return z
+    out = np.zeros(z.size)
+    window: deque[int] = deque()  # indices of a rising minimum over the last persist_s
+    for i in range(z.size):
+        while window and z[window[-1]] >= z[i]:
+            window.pop()
+        window.append(i)
+        while t[window[0]] < t[i] - model.persist_s - 1e-6:
+            window.popleft()
+        # only once the comparisons span persist_s without a break longer than a fix or two
+        start = int(np.searchsorted(t, t[i] - model.persist_s - 1e-6))
+        spanned = t[i] - t[start] >= model.persist_s - 0.5 and (
+            i == start or float(np.max(np.diff(t[start:i + 1]))) <= 1.0)
+        out[i] = z[window[0]] if spanned else 0.0
+    return out
+
+
 def horizon_limits(samples: Sequence[ConsistencySamples], model: ErrorModel,
-                   margin_of: Any, slack_percentile: float | None = None
-                   ) -> tuple[HorizonLimits, ...]:
+                   margin_of: Any, slack_percentile: float | None = None,
+                   odometer: OdometerModel | None = None) -> tuple[HorizonLimits, ...]:
     """Every horizon's z threshold, CUSUM slack and level, from the clean z sequences.
     ``slack_percentile``: the slack is that percentile of the clean z (not ``CUSUM_SLACK``
-    × the threshold)."""
+    × the threshold). ``odometer``: also the along-track thresholds."""
     limits = []
     for h in HORIZONS_S:
         per_session = []
@@ -224,7 +318,13 @@ def horizon_limits(samples: Sequence[ConsistencySamples], model: ErrorModel,
                  else float(np.percentile(all_z, slack_percentile)))
         s_max = [_cusum_max(z, slack) for z in per_session if z.size]
         level = max(MIN_CUSUM_LEVEL, CUSUM_MARGIN * max(s_max))
-        limits.append(HorizonLimits(h, z_threshold, slack, level))
+        along_threshold = math.inf
+        if odometer is not None:
+            along_max = [float(z.max()) for z in (persistent_along_z(s, h, odometer)
+                                                  for s in samples) if z.size]
+            if along_max and max(along_max) > 0.0:
+                along_threshold = max(MIN_Z_MARGIN, margin_of(along_max)) * max(along_max)
+        limits.append(HorizonLimits(h, z_threshold, slack, level, along_threshold))
     return tuple(limits)
 
 
@@ -247,8 +347,14 @@ def consistency_section(cal: ConsistencyCalibration, samples: Sequence[Consisten
         **({"markov_sigma_m": m.markov_sigma_m, "markov_tau_s": m.markov_tau_s}
            if m.markov_sigma_m > 0 else {}),
         **({"gap_sigma_factor": m.gap_sigma_factor} if m.gap_sigma_factor != 1.0 else {}),
+        **({"odometer": {"noise_m": o.noise_m, "distance_sigma": o.distance_sigma,
+                         "learn_var": o.learn_var, "persist_s": o.persist_s,
+                         "wander_m": o.wander_m, "wander_tau_s": o.wander_tau_s}}
+           if (o := cal.odometer) is not None else {}),
         "horizons": [{"horizon_s": h.horizon_s, "z_threshold": h.z_threshold,
-                      "cusum_slack": h.cusum_slack, "cusum_threshold": h.cusum_threshold}
+                      "cusum_slack": h.cusum_slack, "cusum_threshold": h.cusum_threshold,
+                      **({"odometer_threshold": h.odometer_threshold}
+                         if math.isfinite(h.odometer_threshold) else {})}
                      for h in cal.horizons],
         "fixes_used": int(sum(s.residual_m.size for s in samples)),
     }

@@ -4,8 +4,9 @@
 
 One synthetic hdd-like drive (seed 0, 20 min) with a 0.5 m/s slow-drift (drawn with seed 3),
 the bundled model and calibration; top: the per-epoch displacement error against μ0 + ε0
-and the static threshold; middle: each horizon's z / threshold; bottom: the alarms of the
-per-epoch configuration and of the latched one, against the offset label.
+and the static threshold; middle: each horizon's z / threshold, and its along-track z
+against the odometer / threshold; bottom: the alarms of the per-epoch configuration and of
+the latched one, against the offset label.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         for _, _, v in monitor_verdicts(monitor, drive, bodies, fixes):
             per_horizon = {}
             if monitor.last_consistency is not None:
-                per_horizon = {h.horizon_s: h.z / h.z_threshold
+                per_horizon = {h.horizon_s: (h.z / h.z_threshold, h.along_z / h.along_threshold)
                                for h in monitor.last_consistency.horizons}
             out.append((v.t_s - spec.onset_s, v.displacement_error_m, v.alarm, per_horizon))
         rows[name] = out
@@ -59,7 +60,11 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _plot(rows: dict[str, list[tuple[float, float, bool, dict[float, float]]]], epsilon_m: float,
+Row = tuple[float, float, bool, dict[float, tuple[float, float]]]
+"""Time from the onset, per-epoch error, alarm, horizon → (z, along-track z) / threshold."""
+
+
+def _plot(rows: dict[str, list[Row]], epsilon_m: float,
           threshold_m: float, spec: attacks.AttackSpec, out: Path) -> None:
     plt = _pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
@@ -71,9 +76,12 @@ def _plot(rows: dict[str, list[tuple[float, float, bool, dict[float, float]]]], 
     axes[0].axhline(threshold_m, color="tab:red", ls="--", label="static threshold")
     axes[0].set_ylabel("per-epoch error (m)")
     axes[0].legend(loc="upper right", fontsize=8)
-    for horizon in (10.0, 60.0):
-        z = np.array([r[3].get(horizon, np.nan) for r in latched])
-        axes[1].plot(t[keep], z[keep], lw=0.8, label=f"{horizon:g} s horizon")
+    nan = (np.nan, np.nan)
+    for horizon, colour in ((10.0, "tab:blue"), (60.0, "tab:green")):
+        z = np.array([r[3].get(horizon, nan) for r in latched])
+        axes[1].plot(t[keep], z[keep, 0], lw=0.8, color=colour, label=f"{horizon:g} s horizon")
+        axes[1].plot(t[keep], z[keep, 1], lw=0.8, color=colour, ls=":",
+                     label=f"{horizon:g} s, along-track against the odometer")
     axes[1].axhline(1.0, color="tab:red", ls="--", label="threshold")
     axes[1].set_ylabel("z / threshold")
     axes[1].set_ylim(0, 5)
@@ -90,7 +98,8 @@ def _plot(rows: dict[str, list[tuple[float, float, bool, dict[float, float]]]], 
     axes[2].legend(loc="upper left", fontsize=8)
     axes[2].set_xlabel(f"time from the onset of a {spec.drift_mps:g} m/s slow drift (s); "
                        f"the drift stops at {end:.0f} s, the offset is held")
-    fig.suptitle("A slow drift: under ε in every epoch, caught by the horizons and latched")
+    fig.suptitle("A slow drift: under ε in every epoch, caught by the horizons and the "
+                 "odometer, and latched")
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)

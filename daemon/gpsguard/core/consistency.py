@@ -25,6 +25,26 @@ the longest horizon not older than the fix compared with: after a gap, or during
 that fix is older than its horizon), plus a
 CUSUM S ← max(0, S + z − k) per horizon, so a small but persistent excess accumulates.
 
+Each comparison also checks the along-track distance against the wheel odometer
+(``OdometerModel``; on when the calibration has it): the GPS step of every fix since the
+one compared with, projected on the monitor's predicted direction (a heading 3° off
+shortens it by 0.14 %), summed, against the speedometer's distance times a scale learnt
+(``OdometerScale``) from trusted fixes once they are older than the longest horizon. A
+tyre's scale does not change in minutes, so it need not follow the GPS the way the
+references' heading and scale must (a gyro bias wanders): a drift's along-track part shows
+in full where the slow reference absorbs most of it. Its expected error, in that one
+axis, is
+
+    σ_a² = σ_0² + 2·σ_w²·(1 − exp(−a/τ)) + (σ_s · D)² + q · D² / D_learnt
+
+(D the odometer distance of the comparison, D_learnt the distance the scale was learnt
+over, a the age of the fix compared with, τ the receiver's wandering error's). A
+comparison counts only once its z has been over its threshold for ``persist_s`` (the
+calibration's longest multipath step: a jump lasts seconds, a drift goes on); a latch
+clears only once every along-track z is under its threshold (the scale is learnt, not
+frozen, so no wider clearing bound is needed). Comparisons across a GPS gap, and those
+before the scale has been learnt over ``ODOMETER_MIN_LEARNT_M``, are not made.
+
 A comparison with a fix from before the latest GPS gap (a tunnel: dead reckoning for a
 minute or more with nothing learnt) has σ × ``ErrorModel.gap_sigma_factor`` (calibrated;
 1 for a receiver that never lost its fixes on the calibration drives).
@@ -56,6 +76,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -104,6 +125,30 @@ class ErrorModel:
 
 
 @dataclass(frozen=True)
+class OdometerModel:
+    """Expected error of the along-track distance against the odometer (calibrated)."""
+
+    noise_m: float
+    """σ_0: the fixes' own error in a difference along the track (m)."""
+    distance_sigma: float
+    """σ_s: per metre of odometer distance (the speedometer's and the projection's errors)."""
+    learn_var: float
+    """q: the learnt scale's error, a variance per metre learnt over (m)."""
+    persist_s: float = 0.0
+    """A comparison counts only after it has been over its threshold this long."""
+    wander_m: float = 0.0
+    """σ_w: the receiver's wandering error along the track (m; 0 = none)."""
+    wander_tau_s: float = 0.0
+    """τ of that error (s; fitted as the error model's ``markov_tau_s`` is)."""
+
+    def sigma_m(self, odometer_m: float, learnt_m: float, age_s: float) -> float:
+        wander = (2.0 * self.wander_m ** 2 * -math.expm1(-age_s / self.wander_tau_s)
+                  if self.wander_tau_s > 0.0 else 0.0)
+        return math.sqrt(self.noise_m ** 2 + wander + (self.distance_sigma * odometer_m) ** 2
+                         + self.learn_var * odometer_m ** 2 / learnt_m)
+
+
+@dataclass(frozen=True)
 class HorizonLimits:
     """Thresholds of one horizon: on z, and the CUSUM's slack k and decision level h."""
 
@@ -111,6 +156,8 @@ class HorizonLimits:
     z_threshold: float
     cusum_slack: float
     cusum_threshold: float
+    odometer_threshold: float = math.inf
+    """On the along-track z against the odometer (inf: not judged)."""
 
 
 @dataclass(frozen=True)
@@ -119,6 +166,8 @@ class ConsistencyCalibration:
 
     model: ErrorModel
     horizons: tuple[HorizonLimits, ...]
+    odometer: OdometerModel | None = None
+    """The along-track check against the odometer (None: off, as in older files)."""
 
 
 @dataclass(frozen=True)
@@ -162,6 +211,18 @@ class HorizonResult:
     dead_reckoned_en: tuple[float, float] = (0.0, 0.0)
     across_gap: bool = False
     """The fix compared with is from before a GPS gap (σ includes ``gap_sigma_factor``)."""
+    along_residual_m: float = math.nan
+    """GPS along-track distance less the odometer's, scaled (NaN: not compared)."""
+    odometer_m: float = 0.0
+    """The odometer's distance since the fix compared with (unscaled, m)."""
+    learnt_m: float = 0.0
+    """The distance the odometer scale has been learnt over (m)."""
+    along_z: float = 0.0
+    """|along_residual_m| over its σ (0: not compared)."""
+    along_threshold: float = math.inf
+    along_persistent: bool = False
+    """``along_z`` has been over ``along_threshold`` for the model's ``persist_s``: only
+    then does it count in the score over 1 (until then its share is at most 1)."""
 
 
 @dataclass(frozen=True)
@@ -170,9 +231,12 @@ class ConsistencyResult:
 
     horizons: tuple[HorizonResult, ...]
     score: float
-    """max over horizons of z / z_threshold and S / h; above 1 is an alarm."""
+    """max over horizons of z / z_threshold, S / h and the along-track score; above 1 is
+    an alarm."""
     horizon_s: float
     """The horizon that gave the score (0 when none could be judged)."""
+    test: str = ""
+    """The test that gave the score: ``z``, ``cusum`` or ``along-track`` ("" = none)."""
 
     @property
     def alarm(self) -> bool:
@@ -184,8 +248,15 @@ class ConsistencyResult:
 
     @property
     def z_score(self) -> float:
-        """max over horizons of z / z_threshold: the score without the CUSUMs' memory."""
-        return max((h.z / h.z_threshold for h in self.horizons), default=0.0)
+        """max over horizons of z / z_threshold and of the along-track z over its
+        threshold: the score without the CUSUMs' memory."""
+        return max((max(h.z / h.z_threshold, h.along_z / h.along_threshold)
+                    for h in self.horizons), default=0.0)
+
+    @property
+    def along_z_score(self) -> float:
+        """max over horizons of the along-track z over its threshold (0: none judged)."""
+        return max((h.along_z / h.along_threshold for h in self.horizons), default=0.0)
 
     @property
     def residual_m(self) -> float:
@@ -210,6 +281,54 @@ class _Entry:
     distance_m: float
     distance_time_m_s: float
     clock_s: float
+    along_m: float = 0.0
+    """GPS along-track distance summed since the drive's start (m)."""
+    odometer_m: float = 0.0
+    """Odometer distance summed since the drive's start (unscaled, m)."""
+
+
+ODOMETER_MEMORY_M = 10_000.0
+"""The odometer scale is learnt with this memory (the weight of older driving falls by e
+per this many metres): a tyre's scale changes over tens of kilometres, if at all."""
+ODOMETER_MIN_LEARNT_M = 1000.0
+"""The along-track check starts once the scale has been learnt over this distance."""
+
+
+class OdometerScale:
+    """The odometer's scale against the GPS along-track distance, learnt from trusted
+    fixes only once they are ``delay_s`` old (a drift must not teach it before the
+    horizons could see it), with a memory of ``ODOMETER_MEMORY_M``."""
+
+    def __init__(self, delay_s: float) -> None:
+        self.delay_s = delay_s
+        self._queue: deque[tuple[float, float, float]] = deque()
+        self._along = 0.0
+        self._odometer = 0.0
+
+    @property
+    def learnt_m(self) -> float:
+        """The (forgetting) odometer distance learnt over."""
+        return self._odometer
+
+    @property
+    def scale(self) -> float:
+        return self._along / self._odometer if self._odometer > 0.0 else 1.0
+
+    def add(self, t_s: float, along_m: float, odometer_m: float) -> None:
+        """A trusted fix's increments; learnt once ``delay_s`` has passed."""
+        self._queue.append((t_s, along_m, odometer_m))
+
+    def advance(self, t_s: float) -> None:
+        queue = self._queue
+        while queue and queue[0][0] <= t_s - self.delay_s:
+            _, along, odometer = queue.popleft()
+            keep = math.exp(-odometer / ODOMETER_MEMORY_M)
+            self._along = self._along * keep + along
+            self._odometer = self._odometer * keep + odometer
+
+    def forget_pending(self) -> None:
+        """Increments not yet learnt are suspect (an alarm was raised): drop them."""
+        self._queue.clear()
 
 
 @dataclass
@@ -253,6 +372,17 @@ class ConsistencyCheck:
         self._gap_fix_s = -math.inf
         """Time of the last fix before the latest GPS gap."""
         self._warm_s = 0.0
+        self.odometer = OdometerScale(self._longest_s)
+        self._along_m = 0.0
+        self._odometer_m = 0.0
+        self._pending_odometer_m = 0.0
+        self._pending_predicted = [0.0, 0.0]
+        self._judged: tuple[float, float, float] | None = None
+        """(t, east, north) of the last fix judged: the along-track distance's last point."""
+        self._along_step: float | None = None
+        """The judged fix's along-track step from the one before (None: none, a gap)."""
+        self._over_since = [math.inf] * len(calibration.horizons)
+        """Per horizon: since when its along-track z has been over its threshold."""
 
     @property
     def warming_up(self) -> bool:
@@ -260,10 +390,16 @@ class ConsistencyCheck:
 
     def advance(self, main: OdometryReference, window_heading_rad: NDArray[np.float64],
                 body_disp_m: NDArray[np.float64], heading_change_rad: float, duration_s: float,
-                stationary: bool, predicted_en: tuple[float, float]) -> None:
+                stationary: bool, predicted_en: tuple[float, float],
+                odometer_m: float = 0.0) -> None:
         """One epoch of motion; ``predicted_en`` is the monitor's own prediction (its
-        reference, ``main``, initialises this one's heading when it knows its own)."""
+        reference, ``main``, initialises this one's heading when it knows its own; its
+        direction is the along-track one), ``odometer_m`` the speedometer's distance."""
         ref = self.reference
+        self._odometer_m += odometer_m
+        self._pending_odometer_m += odometer_m
+        self._pending_predicted[0] += predicted_en[0]
+        self._pending_predicted[1] += predicted_en[1]
         if not ref.heading_known and main.heading_known:
             ref.heading_known = True
             self._warm_s = 0.0
@@ -297,11 +433,15 @@ class ConsistencyCheck:
         more than ``max_gap_s`` after the previous one ends a GPS gap."""
         model = self.calibration.model
         results: list[HorizonResult] = []
-        score, worst = 0.0, 0.0
+        score, worst, test = 0.0, 0.0, ""
         if t_s - self._last_fix_s > max_gap_s:
             self._gap_fix_s = self._last_fix_s
+        along_now = self._along_track(t_s, east_m, north_m, max_gap_s)
         if self.warming_up:
             return ConsistencyResult((), 0.0, 0.0)
+        odometer = self.calibration.odometer
+        learnt_m = self.odometer.learnt_m
+        odometer_scale = self.odometer.scale
         for i, lim in enumerate(self.calibration.horizons):
             k = bisect.bisect_right(self._times, t_s - lim.horizon_s + 1e-6) - 1
             if k < 0:
@@ -311,10 +451,10 @@ class ConsistencyCheck:
             dr = (self._dr[0] - a.dr_east_m, self._dr[1] - a.dr_north_m)
             r = math.hypot(gps[0] - dr[0], gps[1] - dr[1])
             age = t_s - a.t_s
-            z_threshold = lim.z_threshold
+            z_threshold, along_threshold = lim.z_threshold, lim.odometer_threshold
             for h in self._by_length:  # the longest horizon not older than that fix
                 if h.horizon_s <= age + 1e-6:
-                    z_threshold = h.z_threshold
+                    z_threshold, along_threshold = h.z_threshold, h.odometer_threshold
             d = self._distance_m - a.distance_m
             lever = (self._distance_time - a.distance_time_m_s) - a.clock_s * d
             sigma = model.sigma_m(d, lever, age)
@@ -323,30 +463,75 @@ class ConsistencyCheck:
                 sigma *= model.gap_sigma_factor
             z = r / sigma
             self._cusum[i] = max(0.0, self._cusum[i] + z - lim.cusum_slack)
+            along_r, along_z, persistent, odometer_m = math.nan, 0.0, False, 0.0
+            if odometer is not None and not across and learnt_m >= ODOMETER_MIN_LEARNT_M:
+                odometer_m = self._odometer_m - a.odometer_m
+                along_r = (along_now - a.along_m) - odometer_scale * odometer_m
+                along_z = abs(along_r) / odometer.sigma_m(odometer_m, learnt_m, age)
+            if odometer is not None and along_z > along_threshold:
+                self._over_since[i] = min(self._over_since[i], t_s)
+                persistent = t_s - self._over_since[i] >= odometer.persist_s - 1e-6
+            else:
+                self._over_since[i] = math.inf
             results.append(HorizonResult(lim.horizon_s, age, r, sigma, d, lever, z,
-                                         self._cusum[i], z_threshold, gps, dr, across))
-            s = max(z / z_threshold, self._cusum[i] / lim.cusum_threshold)
+                                         self._cusum[i], z_threshold, gps, dr, across, along_r,
+                                         odometer_m, learnt_m, along_z, along_threshold,
+                                         persistent))
+            s = z / z_threshold
             if s > score:
-                score, worst = s, lim.horizon_s
-        return ConsistencyResult(tuple(results), score, worst)
+                score, worst, test = s, lim.horizon_s, "z"
+            s = self._cusum[i] / lim.cusum_threshold
+            if s > score:
+                score, worst, test = s, lim.horizon_s, "cusum"
+            if along_z > 0.0:
+                s = along_z / along_threshold
+                if not persistent:
+                    s = min(s, 1.0)
+                if s > score:
+                    score, worst, test = s, lim.horizon_s, "along-track"
+        return ConsistencyResult(tuple(results), score, worst, test)
+
+    def _along_track(self, t_s: float, east_m: float, north_m: float,
+                     max_gap_s: float) -> float:
+        """The along-track distance summed up to this fix: its GPS step from the last one
+        judged, projected on the predicted direction (nothing across a gap)."""
+        last, step = self._judged, None
+        if last is not None and t_s - last[0] <= max_gap_s:
+            pe, pn = self._pending_predicted
+            length = math.hypot(pe, pn)
+            step = ((east_m - last[1]) * pe + (north_m - last[2]) * pn) / length if (
+                length > 0.0) else 0.0
+        self._judged = (t_s, east_m, north_m)
+        self._along_step = step
+        return self._along_m + (step or 0.0)
 
     def on_fix(self, t_s: float, east_m: float, north_m: float, clean: bool, trusted: bool,
                max_gap_s: float) -> None:
         """After a fix was judged. A ``clean`` one (no alarm) is remembered for every
         horizon and restarts the track; a ``trusted`` one (clean with a low score) also
-        teaches the slow reference."""
+        teaches the slow reference and, once old enough, the odometer scale."""
         ref = self.reference
+        step = self._along_step
+        self._along_m += step or 0.0
+        if (trusted and step is not None and not self.warming_up
+                and 0.0 < self._pending_s <= max_gap_s):
+            self.odometer.add(t_s, step, self._pending_odometer_m)
+        self.odometer.advance(t_s)
         if clean and ref.heading_known:
             if trusted and self._last_fix is not None and 0.0 < self._pending_s <= max_gap_s:
                 gps = (east_m - self._last_fix[0], north_m - self._last_fix[1])
                 ref.learn(gps, (self._pending[0], self._pending[1]), self._pending_s)
             self._append(_Entry(t_s, east_m, north_m, self._dr[0], self._dr[1],
-                                self._distance_m, self._distance_time, self._clock_s))
+                                self._distance_m, self._distance_time, self._clock_s,
+                                self._along_m, self._odometer_m))
             self.track = _Track(east_m, north_m)
         self._last_fix = (east_m, north_m)
         self._last_fix_s = t_s
         self._pending = [0.0, 0.0]
         self._pending_s = 0.0
+        self._pending_odometer_m = 0.0
+        self._pending_predicted = [0.0, 0.0]
+        self._along_step = None
 
     def _append(self, entry: _Entry) -> None:
         self._entries.append(entry)
@@ -363,6 +548,7 @@ class ConsistencyCheck:
         the slow reference puts the car, dead-reckoned from the fix the firing horizon
         compared with — a drift has already moved the last clean fix — and that
         comparison's own σ joins the tolerance."""
+        self.odometer.forget_pending()
         if result is None or not result.alarm:
             return
         fired = next(h for h in result.horizons if h.horizon_s == result.horizon_s)
@@ -393,6 +579,7 @@ class ConsistencyCheck:
         self._entries.clear()
         self._times.clear()
         self._cusum = [0.0] * len(self._cusum)
+        self._over_since = [math.inf] * len(self._over_since)
         ref = self.reference
         ref.heading_known = main.heading_known
         ref.heading_rad, ref.bias_rps, ref.scale = main.heading_rad, main.bias_rps, main.scale
@@ -407,3 +594,9 @@ class ConsistencyCheck:
         self._last_fix = None
         self._pending = [0.0, 0.0]
         self._pending_s = 0.0
+        self._over_since = [math.inf] * len(self._over_since)
+        self._judged = None
+        self._along_step = None
+        self._pending_odometer_m = 0.0
+        self._pending_predicted = [0.0, 0.0]
+        self.odometer.forget_pending()

@@ -85,6 +85,8 @@ class Verdict:
     """Largest GPS − dead-reckoning distance over the horizons judged."""
     consistency_horizon_s: float = 0.0
     """The horizon that gave ``consistency_score``."""
+    consistency_test: str = ""
+    """The test that gave it: ``z``, ``cusum`` or ``along-track`` (the odometer) ("": none)."""
     cleared: str | None = None
     """Set on the fix that cleared a latched alarm: why it cleared."""
     step_held: bool = False
@@ -296,7 +298,8 @@ class Monitor:
         assert self.consistency is not None
         self.consistency.advance(self.reference, motion.window_heading_rad, body_disp_m,
                                  motion.heading_change_rad, motion.duration_s,
-                                 motion.stationary, pred)
+                                 motion.stationary, pred,
+                                 motion.speed_mps * motion.duration_s)
 
     def _judge(self, fix: GpsFix, still_offset_m: float, still_motion_m: float) -> Verdict:
         assert self._last_fix is not None
@@ -379,7 +382,9 @@ class Monitor:
                                                                             fix.north_m)
                 # both must agree: the track (learning reference: a held offset shows) and the
                 # slow reference, frozen since the last clean fix (a drift that goes on shows)
-                agrees = agrees and result.z_score <= cfg.clear_z and not verdict.anomalous
+                # the odometer's scale is learnt, not frozen: its check must pass outright
+                agrees = (agrees and result.z_score <= cfg.clear_z
+                          and result.along_z_score <= 1.0 and not verdict.anomalous)
                 self._agree_s = self._agree_s + dt if agrees else 0.0
                 if self._agree_s >= cfg.agree_s - 1e-9:
                     cleared = (f"gps agrees with the dead-reckoned track for {self._agree_s:.1f} s "
@@ -569,7 +574,8 @@ def _with_consistency(v: Verdict, latched: AttackType, result: ConsistencyResult
                       cleared: str | None, step_held: bool) -> Verdict:
     return _evolve(v, latched=latched, consistency_score=result.score,
                    consistency_residual_m=result.residual_m,
-                   consistency_horizon_s=result.horizon_s, cleared=cleared, step_held=step_held)
+                   consistency_horizon_s=result.horizon_s, consistency_test=result.test,
+                   cleared=cleared, step_held=step_held)
 
 
 def _evolve(v: Verdict, **changes: Any) -> Verdict:

@@ -100,6 +100,7 @@ class FaultRecorder:
             "latched": verdict.latched is not AttackType.NONE,
             "consistency": {"score": verdict.consistency_score,
                             "residual_m": verdict.consistency_residual_m,
-                            "horizon_s": verdict.consistency_horizon_s},
+                            "horizon_s": verdict.consistency_horizon_s,
+                            "test": verdict.consistency_test},
             **self.identity,
         }

@@ -58,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
             errors = [clean_errors(drive, predictor, baseline,
                                    step_offsets(e, sections[predictor.name]), receiver)
                       for drive, e in zip(drives, errors, strict=True)]
-        sections[predictor.name]["consistency"] = consistency(errors, noise, baseline > 0)
+        sections[predictor.name]["consistency"] = consistency(
+            errors, noise, baseline > 0, sections[predictor.name].get("step_revert_s", 0.0))
     document = {
         "sessions": [d.name for d in drives],
         "model": str(model_path.name),
@@ -80,6 +81,11 @@ def run(args: argparse.Namespace) -> int:
               f" % of distance, residual yaw bias {math.degrees(c['bias_sigma_rps']):.4f} deg/s, "
               f"latched track {100 * c['track_distance_sigma']:.2f} % of distance; "
               + ", ".join(f"{h['horizon_s']:g} s: z > {h['z_threshold']:.2f} or CUSUM > "
-                          f"{h['cusum_threshold']:.1f}" for h in c["horizons"]))
+                          f"{h['cusum_threshold']:.1f}"
+                          + (f" or along-track z > {h['odometer_threshold']:.2f}"
+                             if "odometer_threshold" in h else "") for h in c["horizons"])
+              + (f"; along-track against the odometer: {o['noise_m']:.2f} m + "
+                 f"{100 * o['distance_sigma']:.3f} % of distance"
+                 if (o := c.get("odometer")) is not None else ""))
     print(f"wrote {args.out}")
     return 0

@@ -1,0 +1,110 @@
+"""The along-track check against the wheel odometer: the part of a drift the references absorb."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from test_consistency import WIDE, straight_drive
+
+from gpsguard.core.consistency import (
+    ODOMETER_MIN_LEARNT_M,
+    ConsistencyCalibration,
+    ErrorModel,
+    HorizonLimits,
+    OdometerModel,
+    OdometerScale,
+)
+from gpsguard.core.detector import AttackType, Detector
+from gpsguard.core.monitor import GPSGUARD_LATCHED, Monitor
+from gpsguard_tools.calibrate_consistency import ConsistencySamples, persistent_along_z
+
+BLIND = 1e9
+"""A z threshold and CUSUM level nothing reaches: the horizons' own tests are off."""
+MODEL = ErrorModel(gps_noise_m=0.05, distance_sigma=0.002, bias_sigma_rps=1e-4,
+                   track_distance_sigma=0.002)
+ODOMETER = OdometerModel(noise_m=0.2, distance_sigma=0.001, learn_var=0.0, persist_s=3.0)
+
+
+def calibration(odometer: OdometerModel | None = ODOMETER) -> ConsistencyCalibration:
+    threshold = 4.0 if odometer is not None else math.inf
+    return ConsistencyCalibration(MODEL, (HorizonLimits(10.0, BLIND, 1.0, BLIND, threshold),
+                                          HorizonLimits(60.0, BLIND, 1.0, BLIND, threshold)),
+                                  odometer)
+
+
+def monitor(odometer: OdometerModel | None = ODOMETER) -> Monitor:
+    return Monitor(Detector(WIDE), config=GPSGUARD_LATCHED, consistency=calibration(odometer))
+
+
+# the check needs the scale learnt over 1 km, from fixes older than the longest horizon (60 s)
+# and after the 30 s warm-up: at 10 m/s that is 190 s into the drive
+ONSET_S = 240.0
+
+
+def along_drift(t: float) -> tuple[float, float]:
+    return (0.3 * max(0.0, t - ONSET_S), 0.0)  # 0.3 m/s east, along the track
+
+
+def test_an_along_track_drift_is_caught_by_the_odometer_and_stays_latched() -> None:
+    checked = monitor()
+    verdicts = straight_drive(checked, 400.0, along_drift, speedometer=1.02)
+    assert not any(v.alarm for v in verdicts if v.t_s <= ONSET_S)
+    first = next(v for v in verdicts if v.alarm)
+    # 0.3 m/s gets over 4 σ (σ ≈ 0.2 m ⊕ 0.1 % of the distance) within seconds, plus 3 s
+    assert ONSET_S < first.t_s < ONSET_S + 10.0
+    assert first.latched is AttackType.SMALL_BIAS and not first.anomalous
+    assert all(v.alarm for v in verdicts if v.t_s >= first.t_s)
+    # the speedometer reads 2 % high: the scale is learnt from the GPS, not assumed
+    assert checked.consistency is not None
+    assert checked.consistency.odometer.scale == pytest.approx(1 / 1.02, rel=1e-3)
+    assert checked.consistency.odometer.learnt_m >= ODOMETER_MIN_LEARNT_M
+    # without the odometer check the same horizons see nothing of it
+    assert not any(v.alarm for v in straight_drive(monitor(None), 400.0, along_drift,
+                                                   speedometer=1.02))
+
+
+def test_a_step_shorter_than_persist_s_raises_no_alarm() -> None:
+    def step(t: float) -> tuple[float, float]:
+        # 2 m ahead along the track for 0.4 s, in and out over 0.8 s each (2.5 m/s: no
+        # 0.1 s epoch is off by the per-epoch thresholds' 5 m or 5 m/s); over 4 σ for 1.3 s
+        u = t - ONSET_S
+        return (2.0 * max(0.0, min(1.0, u / 0.8, (2.0 - u) / 0.8)), 0.0)
+
+    assert not any(v.alarm for v in straight_drive(monitor(), 300.0, step))
+    # the control: the same step counts at once without the persistence
+    eager = OdometerModel(ODOMETER.noise_m, ODOMETER.distance_sigma, 0.0, persist_s=0.0)
+    alarms = [v for v in straight_drive(monitor(eager), 300.0, step) if v.alarm]
+    assert alarms and ONSET_S < alarms[0].t_s <= ONSET_S + 1.0
+    assert not alarms[0].anomalous
+
+
+def test_the_scale_learns_only_from_fixes_older_than_its_delay() -> None:
+    scale = OdometerScale(delay_s=60.0)
+    for k in range(100):
+        scale.add(float(k), 9.9, 10.0)  # a speedometer 1 % over
+    scale.advance(59.5)
+    assert scale.learnt_m == 0.0 and scale.scale == 1.0
+    scale.advance(70.0)
+    assert scale.learnt_m == pytest.approx(110.0, rel=0.01)  # 11 fixes, barely forgotten
+    assert scale.scale == pytest.approx(0.99)
+    scale.forget_pending()  # an alarm: the fixes not yet learnt are suspect
+    scale.advance(1000.0)
+    assert scale.learnt_m == pytest.approx(110.0, rel=0.01)
+
+
+def test_the_persistent_z_is_the_least_over_persist_s() -> None:
+    t = np.arange(0.0, 30.0, 0.1)
+    z = np.where((t > 10.0) & (t < 12.0), 9.0, 1.0)  # a 2 s spike
+    z[(t > 20.0) & (t < 26.0)] = 5.0  # a 6 s rise
+    sigma = OdometerModel(1.0, 0.0, 0.0, persist_s=3.0)
+    s = ConsistencySamples("x", np.full(t.size, 60.0), z, np.zeros(t.size), np.zeros(t.size),
+                           t, np.zeros((t.size, 2)), np.zeros((t.size, 2)),
+                           np.full(t.size, 60.0), np.zeros(t.size, dtype=bool), z,
+                           np.zeros(t.size), np.full(t.size, 1000.0), t)
+    held = persistent_along_z(s, 60.0, sigma)
+    assert held.max() == pytest.approx(5.0)  # the spike never lasted 3 s
+    assert held[(t > 10.0) & (t < 12.0)].max() == pytest.approx(1.0)
+    eager = persistent_along_z(s, 60.0, OdometerModel(1.0, 0.0, 0.0))
+    assert eager.max() == pytest.approx(9.0)
