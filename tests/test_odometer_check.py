@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from test_consistency import WIDE, straight_drive
 
+from gpsguard.artifacts import CalibrationFileError, bundled_path, consistency_from_dict
 from gpsguard.core.consistency import (
     ODOMETER_MIN_LEARNT_M,
     ConsistencyCalibration,
@@ -108,3 +111,29 @@ def test_the_persistent_z_is_the_least_over_persist_s() -> None:
     assert held[(t > 10.0) & (t < 12.0)].max() == pytest.approx(1.0)
     eager = persistent_along_z(s, 60.0, OdometerModel(1.0, 0.0, 0.0))
     assert eager.max() == pytest.approx(9.0)
+
+
+def test_the_odometer_section_is_optional_and_checked(tmp_path: Path) -> None:
+    document = json.loads(bundled_path("calibration-consumer.json").read_text())
+    good = document["predictors"]["mlp"]["consistency"]
+    loaded = consistency_from_dict(good, "x")
+    assert loaded.odometer is not None and loaded.odometer.persist_s > 0.0
+    assert all(math.isfinite(h.odometer_threshold) for h in loaded.horizons)
+    # a file from before the check: no section, no thresholds, the check is off
+    old = {k: v for k, v in good.items() if k != "odometer"}
+    old["horizons"] = [{k: v for k, v in h.items() if k != "odometer_threshold"}
+                       for h in good["horizons"]]
+    off = consistency_from_dict(old, "x")
+    assert off.odometer is None and all(h.odometer_threshold == math.inf for h in off.horizons)
+    for change, message in (({"odometer": []}, "odometer: must be an object"),
+                            ({"odometer": {**good["odometer"], "noise_m": 0.0}},
+                             "odometer.noise_m: must be positive"),
+                            ({"odometer": {k: v for k, v in good["odometer"].items()
+                                           if k != "learn_var"}},
+                             "odometer: missing 'learn_var'")):
+        with pytest.raises(CalibrationFileError, match=message):
+            consistency_from_dict({**good, **change}, "x")
+    bad = {**good, "horizons": [{**good["horizons"][0], "odometer_threshold": -1.0},
+                                good["horizons"][1]]}
+    with pytest.raises(CalibrationFileError, match="odometer_threshold: must be positive"):
+        consistency_from_dict(bad, "x")
