@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -25,8 +26,11 @@ from gpsguard_tools.calibrate_consistency import ConsistencySamples, persistent_
 
 BLIND = 1e9
 """A z threshold and CUSUM level nothing reaches: the horizons' own tests are off."""
-MODEL = ErrorModel(gps_noise_m=0.05, distance_sigma=0.002, bias_sigma_rps=1e-4,
+MODEL = ErrorModel(gps_noise_m=5.0, distance_sigma=0.002, bias_sigma_rps=1e-4,
                    track_distance_sigma=0.002)
+"""A metre-level receiver's noise: the latched track's tolerance is then at least 21 m
+(3 σ of two fixes), so only the along-track check's own clearing rule keeps a drift latched
+for its first minute."""
 ODOMETER = OdometerModel(noise_m=0.2, distance_sigma=0.001, learn_var=0.0, persist_s=3.0)
 
 
@@ -66,6 +70,25 @@ def test_an_along_track_drift_is_caught_by_the_odometer_and_stays_latched() -> N
     # without the odometer check the same horizons see nothing of it
     assert not any(v.alarm for v in straight_drive(monitor(None), 400.0, along_drift,
                                                    speedometer=1.02))
+
+
+def test_a_latch_the_odometer_raised_clears_only_once_it_agrees_again() -> None:
+    def ramp_and_hold(t: float) -> tuple[float, float]:  # 2 m ahead in 10 s, then held
+        return (min(2.0, 0.2 * max(0.0, t - ONSET_S)), 0.0)
+
+    verdicts = straight_drive(monitor(), 400.0, ramp_and_hold)
+    first = next(v for v in verdicts if v.alarm)
+    assert ONSET_S < first.t_s < ONSET_S + 10.0 and first.consistency_test == "along-track"
+    # the latched track's 21 m tolerance and the horizons agree at once (it would clear
+    # agree_s = 3 s later), but the along-track z, comparing with the fixes from before the
+    # alarm, stays over its threshold until the offset stops growing and the comparisons
+    # reach back far enough that what is left of it is ordinary
+    (cleared,) = [v for v in verdicts if v.cleared]
+    assert cleared.cleared is not None
+    assert cleared.t_s > first.t_s + 6.0
+    assert all(v.alarm for v in verdicts if first.t_s <= v.t_s < cleared.t_s)
+    z = re.search(r"consistency z ([0-9.]+) of its threshold", cleared.cleared)
+    assert z is not None and float(z.group(1)) <= 1.0
 
 
 def test_a_step_shorter_than_persist_s_raises_no_alarm() -> None:
