@@ -152,30 +152,43 @@ GAP_LIMITS = ConsistencyCalibration(
     (HorizonLimits(10.0, 3.0, 2.0, 30.0),))
 
 
-def test_a_comparison_across_a_gps_gap_gets_the_gap_sigma() -> None:
+@pytest.mark.parametrize("moving", [True, False])
+def test_a_comparison_across_a_gps_gap_gets_the_gap_sigma(moving: bool) -> None:
+    """So does one with a fix from the ``gap_settle_s`` after a gap driven through (the
+    slow reference's heading is still off from the tunnel), but not after a standstill."""
     check = ConsistencyCheck(GAP_LIMITS)
+    settle_s = check.config.gap_settle_s
     check.reference.heading_known = True
     check._warm_s = 1e9  # past the warm-up
-    body = np.array([[1.0, 0.0]])
-    t = 0.0
+    t, east = 0.0, 0.0
     results = []
-    for k in range(1, 600):
+    for k in range(1, 1000):
         t = 0.1 * k
-        check.advance(check.reference, np.zeros(1), body, 0.0, 0.1, False, (1.0, 0.0))
-        if 200 <= k < 400:
-            continue  # a 20 s tunnel
-        res = check.judge(t, 10.0 * t, 0.0, max_gap_s=2.0)
+        tunnel = 200 <= k < 400  # a 20 s gap, driven through or standing
+        speed = 10.0 if moving or not 190 <= k < 410 else 0.0
+        east += speed * 0.1
+        check.advance(check.reference, np.zeros(1), np.array([[speed * 0.1, 0.0]]), 0.0, 0.1,
+                      speed == 0.0, (speed * 0.1, 0.0))
+        if tunnel:
+            continue
+        res = check.judge(t, east, 0.0, max_gap_s=2.0)
         results.append((k, res))
-        check.on_fix(t, 10.0 * t, 0.0, True, True, 2.0)
+        check.on_fix(t, east, 0.0, True, True, 2.0)
+    gap_end_s = 40.0
     before = [r for k, r in results if 150 <= k < 200]
-    after = [r for k, r in results if 400 <= k < 500]
-    later = [r for k, r in results if k >= 520]
+    across = [r for k, r in results if 400 <= k < 500]
+    settling = [r for k, r in results if gap_end_s + 12.0 <= 0.1 * k < gap_end_s + settle_s]
+    later = [r for k, r in results if 0.1 * k >= gap_end_s + settle_s + 12.0]
     assert all(not h.across_gap for r in before for h in r.horizons)
-    assert after and all(h.across_gap for r in after for h in r.horizons)
-    assert all(not h.across_gap for r in later for h in r.horizons)
-    h = after[0].horizons[0]
+    assert across and all(h.across_gap for r in across for h in r.horizons)
+    assert settling and all(h.across_gap == moving for r in settling for h in r.horizons)
+    assert later and all(not h.across_gap for r in later for h in r.horizons)
+    h = across[0].horizons[0]
     regular = GAP_LIMITS.model.sigma_m(h.distance_m, h.lever_m_s, h.age_s)
     assert h.sigma_m == pytest.approx(3.0 * regular)
+    h = settling[0].horizons[0]
+    regular = GAP_LIMITS.model.sigma_m(h.distance_m, h.lever_m_s, h.age_s)
+    assert h.sigma_m == pytest.approx((3.0 if moving else 1.0) * regular)
 
 
 def test_the_error_model_is_fitted_without_the_gaps_which_set_their_own_factor() -> None:

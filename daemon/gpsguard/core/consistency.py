@@ -47,7 +47,9 @@ before the scale has been learnt over ``ODOMETER_MIN_LEARNT_M``, are not made.
 
 A comparison with a fix from before the latest GPS gap (a tunnel: dead reckoning for a
 minute or more with nothing learnt) has σ × ``ErrorModel.gap_sigma_factor`` (calibrated;
-1 for a receiver that never lost its fixes on the calibration drives).
+1 for a receiver that never lost its fixes on the calibration drives), and so does one with
+a fix from the first ``gap_settle_s`` after a gap the car drove through: the slow
+reference's heading is still turning back from the gyro's error over the tunnel then.
 
 For ``warmup_s`` (30 s) after the heading is first known (at the start, or after it was
 lost) the slow reference follows the monitor's and nothing is judged: the per-epoch checks
@@ -176,6 +178,13 @@ class ConsistencyConfig:
     """After the heading is first known the slow reference follows the monitor's for this
     long and nothing is judged: a heading learnt from a few metres of GPS at speed is off
     by a degree or two, more than the slow reference may correct at once."""
+    gap_settle_s: float = 30.0
+    """After a GPS gap the car drove through, comparisons with the fixes of this long
+    get ``ErrorModel.gap_sigma_factor`` too, as those with fixes from before the gap do:
+    through a tunnel the slow reference's heading turned with the gyro alone (up to 7
+    degrees after 100 s on 45 consumer tunnels), and at its pull of at most 0.3 deg/s
+    that takes over 20 s to correct, so those fixes are dead-reckoned from with the
+    heading still off."""
     trust_fraction: float = 1.0
     """A clean fix teaches the slow reference only while every horizon's score is below this."""
     agree_s: float = 3.0
@@ -210,7 +219,8 @@ class HorizonResult:
     """GPS displacement since the fix compared with (m)."""
     dead_reckoned_en: tuple[float, float] = (0.0, 0.0)
     across_gap: bool = False
-    """The fix compared with is from before a GPS gap (σ includes ``gap_sigma_factor``)."""
+    """The fix compared with is from before a GPS gap, or from the ``gap_settle_s`` after
+    one the car drove through (σ includes ``gap_sigma_factor``)."""
     along_residual_m: float = math.nan
     """GPS along-track distance less the odometer's, scaled (NaN: not compared)."""
     odometer_m: float = 0.0
@@ -371,6 +381,9 @@ class ConsistencyCheck:
         """Time of the last fix ``on_fix`` saw (a gap ends when the next is far later)."""
         self._gap_fix_s = -math.inf
         """Time of the last fix before the latest GPS gap."""
+        self._settled_s = -math.inf
+        """Fixes before this time count as from before the latest gap (``gap_settle_s``)."""
+        self._last_fix_distance_m = 0.0
         self._warm_s = 0.0
         self.odometer = OdometerScale(self._longest_s)
         self._along_m = 0.0
@@ -404,7 +417,7 @@ class ConsistencyCheck:
             ref.heading_known = True
             self._warm_s = 0.0
         if ref.heading_known and self._warm_s < self.config.warmup_s:
-            ref.heading_rad, ref.bias_rps, ref.scale = main.heading_rad, main.bias_rps, main.scale
+            ref.follow(main)
             self._warm_s += duration_s
             if self._warm_s >= self.config.warmup_s:
                 self._entries.clear()  # remembered while following the monitor's
@@ -436,6 +449,9 @@ class ConsistencyCheck:
         score, worst, test = 0.0, 0.0, ""
         if t_s - self._last_fix_s > max_gap_s:
             self._gap_fix_s = self._last_fix_s
+            if (self._distance_m > self._last_fix_distance_m  # driven through
+                    and self._last_fix_s > -math.inf):
+                self._settled_s = t_s + self.config.gap_settle_s
         along_now = self._along_track(t_s, east_m, north_m, max_gap_s)
         if self.warming_up:
             return ConsistencyResult((), 0.0, 0.0)
@@ -459,7 +475,7 @@ class ConsistencyCheck:
             lever = (self._distance_time - a.distance_time_m_s) - a.clock_s * d
             sigma = model.sigma_m(d, lever, age)
             across = a.t_s <= self._gap_fix_s
-            if across:
+            if across or a.t_s < self._settled_s:
                 sigma *= model.gap_sigma_factor
             z = r / sigma
             self._cusum[i] = max(0.0, self._cusum[i] + z - lim.cusum_slack)
@@ -474,7 +490,8 @@ class ConsistencyCheck:
             else:
                 self._over_since[i] = math.inf
             results.append(HorizonResult(lim.horizon_s, age, r, sigma, d, lever, z,
-                                         self._cusum[i], z_threshold, gps, dr, across, along_r,
+                                         self._cusum[i], z_threshold, gps, dr,
+                                         across or a.t_s < self._settled_s, along_r,
                                          odometer_m, learnt_m, along_z, along_threshold,
                                          persistent))
             s = z / z_threshold
@@ -527,6 +544,7 @@ class ConsistencyCheck:
             self.track = _Track(east_m, north_m)
         self._last_fix = (east_m, north_m)
         self._last_fix_s = t_s
+        self._last_fix_distance_m = self._distance_m
         self._pending = [0.0, 0.0]
         self._pending_s = 0.0
         self._pending_odometer_m = 0.0
@@ -582,7 +600,7 @@ class ConsistencyCheck:
         self._over_since = [math.inf] * len(self._over_since)
         ref = self.reference
         ref.heading_known = main.heading_known
-        ref.heading_rad, ref.bias_rps, ref.scale = main.heading_rad, main.bias_rps, main.scale
+        ref.follow(main)
 
     def reset(self) -> None:
         """Nothing since the last fix can be dead-reckoned (the CAN signals went stale)."""

@@ -210,6 +210,10 @@ class OdometryReference:
             self.heading_rad = math.remainder(self.heading_rad + offset, math.tau)
             self.heading_known = True
 
+    def follow(self, other: OdometryReference) -> None:
+        """Take ``other``'s heading, gyro bias and odometer scale."""
+        self.heading_rad, self.bias_rps, self.scale = other.heading_rad, other.bias_rps, other.scale
+
     def forget_heading(self) -> None:
         """Start the heading initialisation again (after a GPS outage on the move, say)."""
         self.heading_known = False
