@@ -182,7 +182,7 @@ class ConsistencyConfig:
     """After a GPS gap the car drove through, comparisons with the fixes of this long
     get ``ErrorModel.gap_sigma_factor`` too, as those with fixes from before the gap do:
     through a tunnel the slow reference's heading turned with the gyro alone (up to 7
-    degrees after 100 s on 45 consumer tunnels), and at its pull of at most 0.3 deg/s
+    degrees after 100 s on 41 consumer tunnels), and at its pull of at most 0.3 deg/s
     that takes over 20 s to correct, so those fixes are dead-reckoned from with the
     heading still off."""
     trust_fraction: float = 1.0
