@@ -87,6 +87,14 @@ from numpy.typing import NDArray
 from gpsguard.core.reference import OdometryReference, ReferenceConfig
 
 
+def wander_var_m2(sigma_m: float, tau_s: float, age_s: float) -> float:
+    """Variance (m²) a first-order Gauss–Markov error of σ ``sigma_m`` and correlation time
+    ``tau_s`` adds between two fixes ``age_s`` apart, 2·σ²·(1 − exp(−age/τ)); 0 = none."""
+    if sigma_m <= 0.0 or tau_s <= 0.0:
+        return 0.0
+    return 2.0 * sigma_m ** 2 * -math.expm1(-age_s / tau_s)
+
+
 @dataclass(frozen=True)
 class ErrorModel:
     """Expected dead-reckoning error growth from an anchor (calibrated on clean drives)."""
@@ -117,9 +125,7 @@ class ErrorModel:
 
     def markov_var_m2(self, age_s: float) -> float:
         """Variance (m², per axis) the wandering error adds between fixes ``age_s`` apart."""
-        if self.markov_sigma_m <= 0.0 or self.markov_tau_s <= 0.0:
-            return 0.0
-        return 2.0 * self.markov_sigma_m ** 2 * -math.expm1(-age_s / self.markov_tau_s)
+        return wander_var_m2(self.markov_sigma_m, self.markov_tau_s, age_s)
 
     def track_sigma_m(self, distance_m: float) -> float:
         return math.sqrt(2.0 * self.gps_noise_m ** 2
@@ -144,8 +150,7 @@ class OdometerModel:
     """τ of that error (s; fitted as the error model's ``markov_tau_s`` is)."""
 
     def sigma_m(self, odometer_m: float, learnt_m: float, age_s: float) -> float:
-        wander = (2.0 * self.wander_m ** 2 * -math.expm1(-age_s / self.wander_tau_s)
-                  if self.wander_tau_s > 0.0 else 0.0)
+        wander = wander_var_m2(self.wander_m, self.wander_tau_s, age_s)
         return math.sqrt(self.noise_m ** 2 + wander + (self.distance_sigma * odometer_m) ** 2
                          + self.learn_var * odometer_m ** 2 / learnt_m)
 
