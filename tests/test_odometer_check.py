@@ -22,7 +22,11 @@ from gpsguard.core.consistency import (
 )
 from gpsguard.core.detector import AttackType, Detector
 from gpsguard.core.monitor import GPSGUARD_LATCHED, Monitor
-from gpsguard_tools.calibrate_consistency import ConsistencySamples, persistent_along_z
+from gpsguard_tools.calibrate_consistency import (
+    ConsistencySamples,
+    fit_odometer_model,
+    persistent_along_z,
+)
 
 BLIND = 1e9
 """A z threshold and CUSUM level nothing reaches: the horizons' own tests are off."""
@@ -134,6 +138,29 @@ def test_the_persistent_z_is_the_least_over_persist_s() -> None:
     assert held[(t > 10.0) & (t < 12.0)].max() == pytest.approx(1.0)
     eager = persistent_along_z(s, 60.0, OdometerModel(1.0, 0.0, 0.0))
     assert eager.max() == pytest.approx(9.0)
+
+
+def test_the_along_track_calibration_keeps_the_comparisons_just_after_a_gap() -> None:
+    """Comparisons with a fix from a gap's settling time get the horizons' gap σ, but the
+    along-track check judges them as any other: its calibration must see them too."""
+    t = np.arange(0.0, 30.0, 0.1)
+    settling = (t > 20.0) & (t < 26.0)
+    a = np.where(settling, 5.0, 1.0)
+
+    def samples(along: np.ndarray) -> ConsistencySamples:
+        n = t.size
+        return ConsistencySamples("x", np.full(n, 60.0), along, np.zeros(n), np.zeros(n), t,
+                                  np.zeros((n, 2)), np.zeros((n, 2)), np.full(n, 60.0),
+                                  settling, along, np.zeros(n), np.full(n, 1000.0), t)
+
+    judged = samples(a)
+    assert judged.gaps().any()
+    held = persistent_along_z(judged, 60.0, OdometerModel(1.0, 0.0, 0.0, persist_s=3.0))
+    assert held.max() == pytest.approx(5.0)
+    fitted = fit_odometer_model([judged], 3.0)
+    without = fit_odometer_model([samples(np.where(settling, np.nan, a))], 3.0)
+    assert fitted is not None and without is not None
+    assert fitted.noise_m == pytest.approx(5.0) and without.noise_m == pytest.approx(1.0)
 
 
 def test_the_odometer_section_is_optional_and_checked(tmp_path: Path) -> None:

@@ -233,7 +233,9 @@ def fit_odometer_model(samples: Sequence[ConsistencySamples], persist_s: float,
                        wander_taus_s: Sequence[float] = ()) -> OdometerModel | None:
     """The along-track model of the module docstring (None: no comparison to fit);
     the wandering error's τ is the best fit of ``wander_taus_s`` (none: no such term)."""
-    kept = [s.regular() for s in samples]
+    # the comparisons the check makes (none across a gap: those have no along-track residual;
+    # those in the settling time after one do, and are judged as any other)
+    kept = list(samples)
     sel = [s.along() for s in kept]
     a = np.concatenate([s.along_residual_m[m] for s, m in zip(kept, sel, strict=True)])
     if a.size < 10:
@@ -268,7 +270,7 @@ def persistent_along_z(s: ConsistencySamples, horizon_s: float,
                        model: OdometerModel) -> NDArray[np.float64]:
     """One session's along-track z over one horizon, each the least over the last
     ``persist_s`` (what the check holds against its threshold); 0 where not compared."""
-    sel = (s.horizon_s == horizon_s) & s.along() & ~s.gaps()
+    sel = (s.horizon_s == horizon_s) & s.along()
     if not sel.any():
         return np.zeros(0)
     t = s.sample_t_s[sel]
