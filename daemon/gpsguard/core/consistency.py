@@ -480,7 +480,8 @@ class ConsistencyCheck:
             lever = (self._distance_time - a.distance_time_m_s) - a.clock_s * d
             sigma = model.sigma_m(d, lever, age)
             across = a.t_s <= self._gap_fix_s
-            if across or a.t_s < self._settled_s:
+            gapped = across or a.t_s < self._settled_s
+            if gapped:
                 sigma *= model.gap_sigma_factor
             z = r / sigma
             self._cusum[i] = max(0.0, self._cusum[i] + z - lim.cusum_slack)
@@ -495,8 +496,7 @@ class ConsistencyCheck:
             else:
                 self._over_since[i] = math.inf
             results.append(HorizonResult(lim.horizon_s, age, r, sigma, d, lever, z,
-                                         self._cusum[i], z_threshold, gps, dr,
-                                         across or a.t_s < self._settled_s, along_r,
+                                         self._cusum[i], z_threshold, gps, dr, gapped, along_r,
                                          odometer_m, learnt_m, along_z, along_threshold,
                                          persistent))
             s = z / z_threshold
