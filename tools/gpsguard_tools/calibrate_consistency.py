@@ -121,16 +121,13 @@ class ConsistencySamples:
         return np.zeros(self.horizon_s.size, dtype=bool)
 
     def regular(self) -> ConsistencySamples:
-        """These samples without the comparisons across a GPS gap."""
+        """These samples' horizon comparisons without those across a GPS gap (for the
+        error-model fit; the along-track fields are left out)."""
         keep = ~self.gaps()
-        out = replace(self, horizon_s=self.horizon_s[keep], residual_m=self.residual_m[keep],
-                      distance_m=self.distance_m[keep], lever_m_s=self.lever_m_s[keep],
-                      age_s=self.ages()[keep], across_gap=np.zeros(int(keep.sum()), dtype=bool))
-        if self.along_residual_m.size == self.horizon_s.size:
-            out = replace(out, along_residual_m=self.along_residual_m[keep],
-                          odometer_m=self.odometer_m[keep], learnt_m=self.learnt_m[keep],
-                          sample_t_s=self.sample_t_s[keep])
-        return out
+        return ConsistencySamples(self.session, self.horizon_s[keep], self.residual_m[keep],
+                                  self.distance_m[keep], self.lever_m_s[keep], self.t_s,
+                                  self.gps_en, self.pred_en, self.ages()[keep],
+                                  np.zeros(int(keep.sum()), dtype=bool))
 
 
 def _nonnegative_fit(a: NDArray[np.float64],
@@ -233,16 +230,15 @@ def fit_odometer_model(samples: Sequence[ConsistencySamples], persist_s: float,
                        wander_taus_s: Sequence[float] = ()) -> OdometerModel | None:
     """The along-track model of the module docstring (None: no comparison to fit);
     the wandering error's τ is the best fit of ``wander_taus_s`` (none: no such term)."""
-    # the comparisons the check makes (none across a gap: those have no along-track residual;
-    # those in the settling time after one do, and are judged as any other)
-    kept = list(samples)
-    sel = [s.along() for s in kept]
-    a = np.concatenate([s.along_residual_m[m] for s, m in zip(kept, sel, strict=True)])
+    # every comparison the check made (none across a gap has an along-track residual; those
+    # in the settling time after one do, and are judged as any other)
+    sel = [s.along() for s in samples]
+    a = np.concatenate([s.along_residual_m[m] for s, m in zip(samples, sel, strict=True)])
     if a.size < 10:
         return None
-    d = np.concatenate([s.odometer_m[m] for s, m in zip(kept, sel, strict=True)])
-    learnt = np.concatenate([s.learnt_m[m] for s, m in zip(kept, sel, strict=True)])
-    age = np.concatenate([s.ages()[m] for s, m in zip(kept, sel, strict=True)])
+    d = np.concatenate([s.odometer_m[m] for s, m in zip(samples, sel, strict=True)])
+    learnt = np.concatenate([s.learnt_m[m] for s, m in zip(samples, sel, strict=True)])
+    age = np.concatenate([s.ages()[m] for s, m in zip(samples, sel, strict=True)])
     fits = []
     for tau in (*wander_taus_s, 0.0):
         wander = -2.0 * np.expm1(-age / tau) if tau > 0.0 else np.zeros(a.size)
