@@ -15,6 +15,7 @@ from gpsguard.artifacts import CalibrationFileError, bundled_path, consistency_f
 from gpsguard.core.consistency import (
     ODOMETER_MIN_LEARNT_M,
     ConsistencyCalibration,
+    ConsistencyCheck,
     ErrorModel,
     HorizonLimits,
     OdometerModel,
@@ -122,6 +123,38 @@ def test_the_scale_learns_only_from_fixes_older_than_its_delay() -> None:
     scale.forget_pending()  # an alarm: the fixes not yet learnt are suspect
     scale.advance(1000.0)
     assert scale.learnt_m == pytest.approx(110.0, rel=0.01)
+
+
+def test_the_along_track_sum_cancels_the_receiver_noise_over_untrusted_fixes_and_stops() -> None:
+    """A fix's noise enters one step and leaves with the next; the sum over every fix keeps
+    only the noise of its two ends. Leaving out the steps of fixes not trusted, or projecting
+    a standing car's noise on its prediction's random direction, sums it up instead."""
+    check = ConsistencyCheck(calibration())
+    check.reference.heading_known = True
+    check._warm_s = 1e9  # past the warm-up
+    rng = np.random.default_rng(7)
+    east, worst = 0.0, 0.0
+    for k in range(1, 5001):  # 100 s east at 10 m/s, 100 s standing, 300 s east
+        t = 0.1 * k
+        standing = 1000 < k <= 2000
+        step = 0.0 if standing else 1.0
+        east += step
+        # standing, the prediction is a few mm in no particular direction (as the MLP's)
+        predicted = tuple(rng.normal(0.0, 0.003, 2)) if standing else (step, 0.0)
+        check.advance(check.reference, np.zeros(1), np.array([[step, 0.0]]), 0.0, 0.1,
+                      standing, predicted, 1.02 * step)  # the speedometer 2 % over
+        noisy = (east + rng.normal(0.0, 0.5), rng.normal(0.0, 0.5))
+        result = check.judge(t, *noisy, max_gap_s=2.0)
+        if t > 260.0:  # the 60 s comparisons reach across the standstill
+            worst = max([worst] + [abs(h.along_residual_m) for h in result.horizons])
+        check.on_fix(t, *noisy, clean=True, trusted=k % 3 != 0, max_gap_s=2.0)
+    # the scale is learnt over about 2.9 km (what the memory keeps of 3.4 km driven 60 s
+    # and more ago): the noise of two fixes is 0.02 % of it
+    assert check.odometer.learnt_m > 2500.0
+    assert check.odometer.scale == pytest.approx(1 / 1.02, rel=1e-3)
+    # a comparison holds the noise of its two fixes, σ 0.7 m (summed over the fixes left
+    # out, or over the standstill's, it reached 11–15 m on three seeds)
+    assert 0.0 < worst < 5.0
 
 
 def test_the_persistent_z_is_the_least_over_persist_s() -> None:

@@ -399,6 +399,10 @@ class ConsistencyCheck:
         """(t, east, north) of the last fix judged: the along-track distance's last point."""
         self._along_step: float | None = None
         """The judged fix's along-track step from the one before (None: none, a gap)."""
+        self._learn_mark: tuple[float, float] | None = None
+        """(along-track, odometer m) summed at the last trusted fix the scale learns from."""
+        self._along_direction: tuple[float, float] | None = None
+        """The direction of the last step the odometer moved over (unit east, north)."""
         self._over_since = [math.inf] * len(calibration.horizons)
         """Per horizon: since when its along-track z has been over its threshold."""
 
@@ -518,11 +522,16 @@ class ConsistencyCheck:
         """The along-track distance summed up to this fix: its GPS step from the last one
         judged, projected on the predicted direction (nothing across a gap)."""
         last, step = self._judged, None
+        pe, pn = self._pending_predicted
+        length = math.hypot(pe, pn)
+        if self._pending_odometer_m > 0.0 and length > 0.0:
+            self._along_direction = (pe / length, pn / length)
         if last is not None and t_s - last[0] <= max_gap_s:
-            pe, pn = self._pending_predicted
-            length = math.hypot(pe, pn)
-            step = ((east_m - last[1]) * pe + (north_m - last[2]) * pn) / length if (
-                length > 0.0) else 0.0
+            # standing, the prediction's direction is noise and a fix's noise would not
+            # cancel in the sum: the last direction driven keeps the sum telescoping
+            u = self._along_direction
+            step = (east_m - last[1]) * u[0] + (north_m - last[2]) * u[1] if (
+                u is not None) else 0.0
         self._judged = (t_s, east_m, north_m)
         self._along_step = step
         return self._along_m + (step or 0.0)
@@ -535,9 +544,15 @@ class ConsistencyCheck:
         ref = self.reference
         step = self._along_step
         self._along_m += step or 0.0
-        if (trusted and step is not None and not self.warming_up
-                and 0.0 < self._pending_s <= max_gap_s):
-            self.odometer.add(t_s, step, self._pending_odometer_m)
+        if step is None or self.warming_up:  # nothing summed across a gap
+            self._learn_mark = None
+        elif trusted:
+            # from the last trusted fix, the fixes between included: a fix's noise cancels
+            # in the sum as it would not if the steps of untrusted fixes were left out
+            mark = self._learn_mark
+            if mark is not None and self._odometer_m > mark[1]:  # a standstill teaches nothing
+                self.odometer.add(t_s, self._along_m - mark[0], self._odometer_m - mark[1])
+            self._learn_mark = (self._along_m, self._odometer_m)
         self.odometer.advance(t_s)
         if clean and ref.heading_known:
             if trusted and self._last_fix is not None and 0.0 < self._pending_s <= max_gap_s:
@@ -572,6 +587,7 @@ class ConsistencyCheck:
         compared with — a drift has already moved the last clean fix — and that
         comparison's own σ joins the tolerance."""
         self.odometer.forget_pending()
+        self._learn_mark = None
         if result is None or not result.alarm:
             return
         fired = next(h for h in result.horizons if h.horizon_s == result.horizon_s)
@@ -620,6 +636,8 @@ class ConsistencyCheck:
         self._over_since = [math.inf] * len(self._over_since)
         self._judged = None
         self._along_step = None
+        self._along_direction = None
+        self._learn_mark = None
         self._pending_odometer_m = 0.0
         self._pending_predicted = [0.0, 0.0]
         self.odometer.forget_pending()
