@@ -14,6 +14,7 @@ from test_consistency import WIDE, straight_drive
 from gpsguard.artifacts import CalibrationFileError, bundled_path, consistency_from_dict
 from gpsguard.core.consistency import (
     ODOMETER_MIN_LEARNT_M,
+    AlongLevel,
     ConsistencyCalibration,
     ConsistencyCheck,
     ErrorModel,
@@ -22,10 +23,13 @@ from gpsguard.core.consistency import (
     OdometerScale,
 )
 from gpsguard.core.detector import AttackType, Detector
-from gpsguard.core.monitor import GPSGUARD_LATCHED, Monitor
+from gpsguard.core.monitor import GPSGUARD_LATCHED, GpsFix, Monitor
+from gpsguard.core.motion import MotionFrontEnd
+from gpsguard.core.predictor import DeadReckoningPredictor
 from gpsguard_tools.calibrate_consistency import (
     ConsistencySamples,
     fit_odometer_model,
+    leveled_along_z,
     persistent_along_z,
 )
 
@@ -39,15 +43,19 @@ for its first minute."""
 ODOMETER = OdometerModel(noise_m=0.2, distance_sigma=0.001, learn_var=0.0, persist_s=3.0)
 
 
-def calibration(odometer: OdometerModel | None = ODOMETER) -> ConsistencyCalibration:
+def calibration(odometer: OdometerModel | None = ODOMETER,
+                mean_z2: float = 0.0) -> ConsistencyCalibration:
     threshold = 4.0 if odometer is not None else math.inf
-    return ConsistencyCalibration(MODEL, (HorizonLimits(10.0, BLIND, 1.0, BLIND, threshold),
-                                          HorizonLimits(60.0, BLIND, 1.0, BLIND, threshold)),
+    return ConsistencyCalibration(MODEL, (HorizonLimits(10.0, BLIND, 1.0, BLIND, threshold,
+                                                        mean_z2),
+                                          HorizonLimits(60.0, BLIND, 1.0, BLIND, threshold,
+                                                        mean_z2)),
                                   odometer)
 
 
-def monitor(odometer: OdometerModel | None = ODOMETER) -> Monitor:
-    return Monitor(Detector(WIDE), config=GPSGUARD_LATCHED, consistency=calibration(odometer))
+def monitor(odometer: OdometerModel | None = ODOMETER, mean_z2: float = 0.0) -> Monitor:
+    return Monitor(Detector(WIDE), config=GPSGUARD_LATCHED,
+                   consistency=calibration(odometer, mean_z2))
 
 
 # the check needs the scale learnt over 1 km, from fixes older than the longest horizon (60 s)
@@ -157,6 +165,76 @@ def test_the_along_track_sum_cancels_the_receiver_noise_over_untrusted_fixes_and
     assert 0.0 < worst < 5.0
 
 
+def test_a_drives_along_track_level_learns_from_old_fixes_and_ignores_jumps() -> None:
+    def level(*zs: float, mean_z2: float = 0.25) -> AlongLevel:
+        lv = AlongLevel(mean_z2, delay_s=60.0, prior_n=600.0, memory_n=6000.0, floor=0.3)
+        for k, z in enumerate(zs):
+            lv.add(0.1 * k, z)
+        return lv
+
+    quiet = level(*[0.2] * 3000)  # z² 0.04 against the calibration's 0.25
+    quiet.advance(59.9)  # a fix teaches nothing until it is 60 s old
+    assert quiet.level == pytest.approx(1.0)
+    quiet.advance(300.0 + 60.0)  # ...then counts against the prior's 600 comparisons
+    assert 0.45 < quiet.level < 0.6
+    noisy = level(*[2.0] * 3000)
+    noisy.advance(1e9)
+    assert 1.8 < noisy.level <= 2.0  # z² counts 1 at most: √(1 / 0.25) and the prior
+    jump = level(*[0.2] * 2990, *[50.0] * 10)  # a multipath jump is not the receiver
+    jump.advance(1e9)
+    assert jump.level < 0.6
+    perfect = level(*[0.0] * 30000)
+    perfect.advance(1e9)
+    assert perfect.level == 0.3  # never below the floor
+    pending = level(*[0.2] * 3000)
+    pending.forget_pending()  # an alarm: what is not yet learnt may be the attack
+    pending.advance(1e9)
+    assert pending.level == pytest.approx(1.0)
+    assert level(*[0.2] * 3000, mean_z2=0.0).level == 1.0  # no prior: the calibrated σ
+
+
+def test_a_quiet_receiver_gets_its_own_along_track_level() -> None:
+    """An along-track step too small for the calibrated σ is caught on a drive whose
+    receiver is quieter than the calibration drives' (here a perfect one)."""
+    onset = 600.0
+
+    def step(t: float) -> tuple[float, float]:  # 0.5 m ahead in 5 s, then held
+        return (min(0.5, 0.1 * max(0.0, t - onset)), 0.0)
+
+    leveled = monitor(mean_z2=0.25)
+    verdicts = straight_drive(leveled, 700.0, step)
+    assert leveled.consistency is not None
+    assert all(0.3 <= lv.level < 0.4 for lv in leveled.consistency.levels)
+    alarms = [v for v in verdicts if v.alarm]
+    assert alarms and onset < alarms[0].t_s < onset + 10.0
+    assert alarms[0].consistency_test == "along-track"
+    # the calibrated σ at 10 s (0.2 m ⊕ 0.1 % of 100 m) needs 0.9 m for its threshold of 4
+    assert not any(v.alarm for v in straight_drive(monitor(), 700.0, step))
+
+
+def test_the_calibration_replays_the_level_as_the_check_runs_it() -> None:
+    """The along-track thresholds are set on each calibration drive's z over its own level:
+    the replay must give the z the check judges."""
+    rng = np.random.default_rng(3)
+    checked = monitor(mean_z2=0.25)
+    seen: dict[float, list[tuple[float, float, float]]] = {10.0: [], 60.0: []}
+    fe, dr = MotionFrontEnd(), DeadReckoningPredictor()
+    for k in range(1, 5001):  # east at 10 m/s, 2 cm of GPS noise per axis: every fix trusted
+        t = 0.1 * k
+        motion = fe.process(np.full(10, 10.0), np.zeros(10))
+        checked.update(motion, dr.predict_body(motion.features),
+                       GpsFix(t, 10.0 * t + rng.normal(0.0, 0.02), rng.normal(0.0, 0.02)))
+        result = checked.last_consistency
+        for h in result.horizons if result is not None else ():
+            if h.along_z > 0.0:
+                seen[h.horizon_s].append((t, h.along_z * h.along_level, h.along_z))
+    for rows in seen.values():
+        times, calibrated, judged = (np.array(c, dtype=float) for c in zip(*rows, strict=True))
+        assert np.ptp(judged / calibrated) > 0.1  # the level did move
+        np.testing.assert_allclose(leveled_along_z(calibrated, times, 0.25, 60.0), judged,
+                                   rtol=1e-9)
+
+
 def test_the_persistent_z_is_the_least_over_persist_s() -> None:
     t = np.arange(0.0, 30.0, 0.1)
     z = np.where((t > 10.0) & (t < 12.0), 9.0, 1.0)  # a 2 s spike
@@ -202,12 +280,15 @@ def test_the_odometer_section_is_optional_and_checked(tmp_path: Path) -> None:
     loaded = consistency_from_dict(good, "x")
     assert loaded.odometer is not None and loaded.odometer.persist_s > 0.0
     assert all(math.isfinite(h.odometer_threshold) for h in loaded.horizons)
+    assert all(0.0 < h.odometer_mean_z2 < 1.0 for h in loaded.horizons)
     # a file from before the check: no section, no thresholds, the check is off
     old = {k: v for k, v in good.items() if k != "odometer"}
-    old["horizons"] = [{k: v for k, v in h.items() if k != "odometer_threshold"}
+    old["horizons"] = [{k: v for k, v in h.items()
+                        if k not in ("odometer_threshold", "odometer_mean_z2")}
                        for h in good["horizons"]]
     off = consistency_from_dict(old, "x")
     assert off.odometer is None and all(h.odometer_threshold == math.inf for h in off.horizons)
+    assert all(h.odometer_mean_z2 == 0.0 for h in off.horizons)  # no per-drive level
     for change, message in (({"odometer": []}, "odometer: must be an object"),
                             ({"odometer": {**good["odometer"], "noise_m": 0.0}},
                              "odometer.noise_m: must be positive"),
@@ -219,4 +300,8 @@ def test_the_odometer_section_is_optional_and_checked(tmp_path: Path) -> None:
     bad = {**good, "horizons": [{**good["horizons"][0], "odometer_threshold": -1.0},
                                 good["horizons"][1]]}
     with pytest.raises(CalibrationFileError, match="odometer_threshold: must be positive"):
+        consistency_from_dict(bad, "x")
+    bad = {**good, "horizons": [good["horizons"][0],
+                                {**good["horizons"][1], "odometer_mean_z2": -0.1}]}
+    with pytest.raises(CalibrationFileError, match="odometer_mean_z2: must be at least 0"):
         consistency_from_dict(bad, "x")

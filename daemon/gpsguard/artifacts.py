@@ -219,7 +219,10 @@ def consistency_from_dict(section: Any, where: str) -> ConsistencyCalibration:
                                     _number(h, "cusum_threshold", at, positive=True),
                                     # optional (files from before the odometer check: none)
                                     (_number(h, "odometer_threshold", at, positive=True)
-                                     if "odometer_threshold" in h else math.inf)))
+                                     if "odometer_threshold" in h else math.inf),
+                                    # optional (files from before the per-drive level: none)
+                                    (_number(h, "odometer_mean_z2", at)
+                                     if "odometer_mean_z2" in h else 0.0)))
     spans = [h.horizon_s for h in limits]
     if spans != sorted(set(spans)):
         raise CalibrationFileError(f"{where}.horizons: horizon_s must increase, got {spans}")

@@ -348,7 +348,8 @@ def consistency(errors: Sequence[CleanErrors], noise_m: float,
     odometer = fit_odometer_model(samples, persist_s,
                                   MARKOV_TAUS_S if receiver_errors else ())
     cal = ConsistencyCalibration(model, horizon_limits(samples, model, loso_margin, slack,
-                                                       odometer), odometer)
+                                                       odometer, levels=receiver_errors),
+                                 odometer)
     return consistency_section(cal, samples)
 
 

@@ -30,7 +30,10 @@ r between GPS and dead-reckoning, the distance d and the bias lever L since the 
   horizons' comparisons (not across a gap), scaled so that the 95th percentile of |a|/σ_a
   is 1; ``persist_s`` = the calibration's ``step_revert_s`` (a multipath step lasts no
   longer); per horizon the threshold is the margin (as for z) × the largest clean |a|/σ_a
-  that lasted ``persist_s`` (the minimum over every such stretch).
+  that lasted ``persist_s`` (the minimum over every such stretch). For a receiver with a
+  wandering error each drive's z is first divided by its own level (``AlongLevel``,
+  replayed over the session as the check runs it), whose prior is the calibration
+  drives' mean z² (each at most 1), written per horizon as ``odometer_mean_z2``.
 """
 
 from __future__ import annotations
@@ -46,7 +49,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gpsguard.core.consistency import (
+    AlongLevel,
     ConsistencyCalibration,
+    ConsistencyConfig,
     ErrorModel,
     HorizonLimits,
     OdometerModel,
@@ -262,16 +267,49 @@ def _along_sigma(model: OdometerModel, odometer_m: NDArray[np.float64],
                                                                 strict=True)])
 
 
+def _calibrated_along_z(s: ConsistencySamples, sel: NDArray[np.bool_],
+                        model: OdometerModel) -> NDArray[np.float64]:
+    return np.abs(s.along_residual_m[sel]) / _along_sigma(model, s.odometer_m[sel],
+                                                         s.learnt_m[sel], s.ages()[sel])
+
+
+def along_mean_z2(samples: Sequence[ConsistencySamples], horizon_s: float,
+                  model: OdometerModel) -> float:
+    """The calibration drives' mean along-track z² over one horizon, each at most 1 (the
+    prior of ``AlongLevel``)."""
+    z = [_calibrated_along_z(s, sel, model) for s in samples
+         if (sel := (s.horizon_s == horizon_s) & s.along()).any()]
+    return float(np.mean(np.minimum(np.concatenate(z) ** 2, 1.0))) if z else 0.0
+
+
+def leveled_along_z(z: NDArray[np.float64], t_s: NDArray[np.float64], mean_z2: float,
+                    delay_s: float, config: ConsistencyConfig | None = None
+                    ) -> NDArray[np.float64]:
+    """One session's along-track z (time order) over the level ``AlongLevel`` gives each as
+    the check runs it: the level read before the fix, then taught by it (the observing
+    monitor trusts every fix)."""
+    cfg = config or ConsistencyConfig()
+    level = AlongLevel(mean_z2, delay_s, cfg.level_prior_n, cfg.level_memory_n, cfg.level_floor)
+    out = np.empty(z.size)
+    for i in range(z.size):
+        out[i] = z[i] / level.level
+        level.add(float(t_s[i]), float(z[i]))
+        level.advance(float(t_s[i]))
+    return out
+
+
 def persistent_along_z(s: ConsistencySamples, horizon_s: float,
-                       model: OdometerModel) -> NDArray[np.float64]:
-    """One session's along-track z over one horizon, each the least over the last
-    ``persist_s`` (what the check holds against its threshold); 0 where not compared."""
+                       model: OdometerModel, mean_z2: float = 0.0) -> NDArray[np.float64]:
+    """One session's along-track z over one horizon (over its level, when ``mean_z2`` is
+    given), each the least over the last ``persist_s`` (what the check holds against its
+    threshold); 0 where not compared."""
     sel = (s.horizon_s == horizon_s) & s.along()
     if not sel.any():
         return np.zeros(0)
     t = s.sample_t_s[sel]
-    z = np.abs(s.along_residual_m[sel]) / _along_sigma(model, s.odometer_m[sel],
-                                                       s.learnt_m[sel], s.ages()[sel])
+    z = _calibrated_along_z(s, sel, model)
+    if mean_z2 > 0.0:
+        z = leveled_along_z(z, t, mean_z2, max(HORIZONS_S))
     if model.persist_s <= 0.0:
         return z
     out = np.zeros(z.size)
@@ -292,10 +330,12 @@ def persistent_along_z(s: ConsistencySamples, horizon_s: float,
 
 def horizon_limits(samples: Sequence[ConsistencySamples], model: ErrorModel,
                    margin_of: Any, slack_percentile: float | None = None,
-                   odometer: OdometerModel | None = None) -> tuple[HorizonLimits, ...]:
+                   odometer: OdometerModel | None = None, levels: bool = False
+                   ) -> tuple[HorizonLimits, ...]:
     """Every horizon's z threshold, CUSUM slack and level, from the clean z sequences.
     ``slack_percentile``: the slack is that percentile of the clean z (not ``CUSUM_SLACK``
-    × the threshold). ``odometer``: also the along-track thresholds."""
+    × the threshold). ``odometer``: also the along-track thresholds, over each drive's
+    own level with ``levels``."""
     limits = []
     for h in HORIZONS_S:
         per_session = []
@@ -316,13 +356,14 @@ def horizon_limits(samples: Sequence[ConsistencySamples], model: ErrorModel,
                  else float(np.percentile(all_z, slack_percentile)))
         s_max = [_cusum_max(z, slack) for z in per_session if z.size]
         level = max(MIN_CUSUM_LEVEL, CUSUM_MARGIN * max(s_max))
-        along_threshold = math.inf
+        along_threshold, mean_z2 = math.inf, 0.0
         if odometer is not None:
-            along_max = [float(z.max()) for z in (persistent_along_z(s, h, odometer)
+            mean_z2 = along_mean_z2(samples, h, odometer) if levels else 0.0
+            along_max = [float(z.max()) for z in (persistent_along_z(s, h, odometer, mean_z2)
                                                   for s in samples) if z.size]
             if along_max and max(along_max) > 0.0:
                 along_threshold = max(MIN_Z_MARGIN, margin_of(along_max)) * max(along_max)
-        limits.append(HorizonLimits(h, z_threshold, slack, level, along_threshold))
+        limits.append(HorizonLimits(h, z_threshold, slack, level, along_threshold, mean_z2))
     return tuple(limits)
 
 
@@ -352,7 +393,9 @@ def consistency_section(cal: ConsistencyCalibration, samples: Sequence[Consisten
         "horizons": [{"horizon_s": h.horizon_s, "z_threshold": h.z_threshold,
                       "cusum_slack": h.cusum_slack, "cusum_threshold": h.cusum_threshold,
                       **({"odometer_threshold": h.odometer_threshold}
-                         if math.isfinite(h.odometer_threshold) else {})}
+                         if math.isfinite(h.odometer_threshold) else {}),
+                      **({"odometer_mean_z2": h.odometer_mean_z2}
+                         if h.odometer_mean_z2 > 0.0 else {})}
                      for h in cal.horizons],
         "fixes_used": int(sum(s.residual_m.size for s in samples)),
     }

@@ -165,6 +165,9 @@ class HorizonLimits:
     cusum_threshold: float
     odometer_threshold: float = math.inf
     """On the along-track z against the odometer (inf: not judged)."""
+    odometer_mean_z2: float = 0.0
+    """The calibration drives' mean along-track z², each z² at most 1: the prior of each
+    drive's own level (``AlongLevel``; 0: none, the calibrated σ as it is)."""
 
 
 @dataclass(frozen=True)
@@ -192,6 +195,14 @@ class ConsistencyConfig:
     heading still off."""
     trust_fraction: float = 1.0
     """A clean fix teaches the slow reference only while every horizon's score is below this."""
+    level_prior_n: float = 600.0
+    """A drive's along-track error level starts as the calibration drives' and that counts
+    as this many comparisons (a minute of 10 Hz fixes)."""
+    level_memory_n: float = 6000.0
+    """…and its comparisons are remembered with this weight (ten minutes of 10 Hz fixes):
+    a receiver's error changes with the sky it sees."""
+    level_floor: float = 0.3
+    """The along-track σ never falls below this fraction of the calibrated one."""
     agree_s: float = 3.0
     """A latched alarm clears after the GPS agrees with the track for this long."""
     clear_sigmas: float = 3.0
@@ -233,7 +244,9 @@ class HorizonResult:
     learnt_m: float = 0.0
     """The distance the odometer scale has been learnt over (m)."""
     along_z: float = 0.0
-    """|along_residual_m| over its σ (0: not compared)."""
+    """|along_residual_m| over its σ, the calibrated one × ``along_level`` (0: not compared)."""
+    along_level: float = 1.0
+    """This drive's along-track error level against the calibration drives' (``AlongLevel``)."""
     along_threshold: float = math.inf
     along_persistent: bool = False
     """``along_z`` has been over ``along_threshold`` for the model's ``persist_s``: only
@@ -346,6 +359,45 @@ class OdometerScale:
         self._queue.clear()
 
 
+class AlongLevel:
+    """One horizon's along-track error level on this drive against the calibration drives':
+    √(mean z² / the calibration's), each z² at most 1 (a multipath jump is not the
+    receiver's level), the calibration's mean counted as ``prior_n`` comparisons. The
+    calibration has to cover its worst receiver; a drive's own may be several times
+    quieter (on 40 fresh consumer drives the level over a whole drive was 0.3–1.5). As
+    the odometer scale, it learns only from trusted fixes once they are ``delay_s`` old,
+    and drops those pending when an alarm is raised: a drift must not teach it first."""
+
+    def __init__(self, mean_z2: float, delay_s: float, prior_n: float, memory_n: float,
+                 floor: float) -> None:
+        self.mean_z2 = mean_z2
+        self.delay_s = delay_s
+        self.floor = floor
+        self._keep = 1.0 - 1.0 / memory_n
+        self._sum = prior_n * mean_z2
+        self._n = prior_n
+        self._queue: deque[tuple[float, float]] = deque()
+
+    @property
+    def level(self) -> float:
+        if self.mean_z2 <= 0.0:
+            return 1.0
+        return max(self.floor, math.sqrt(self._sum / self._n / self.mean_z2))
+
+    def add(self, t_s: float, z: float) -> None:
+        self._queue.append((t_s, min(z * z, 1.0)))
+
+    def advance(self, t_s: float) -> None:
+        queue = self._queue
+        while queue and queue[0][0] <= t_s - self.delay_s:
+            _, z2 = queue.popleft()
+            self._sum = self._sum * self._keep + z2
+            self._n = self._n * self._keep + 1.0
+
+    def forget_pending(self) -> None:
+        self._queue.clear()
+
+
 @dataclass
 class _Track:
     """Dead-reckoning from the last trusted fix with the monitor's own predictions."""
@@ -391,6 +443,12 @@ class ConsistencyCheck:
         self._last_fix_distance_m = 0.0
         self._warm_s = 0.0
         self.odometer = OdometerScale(self._longest_s)
+        cfg = self.config
+        self.levels = [AlongLevel(h.odometer_mean_z2, self._longest_s, cfg.level_prior_n,
+                                  cfg.level_memory_n, cfg.level_floor)
+                       for h in calibration.horizons]
+        self._judged_along_z = [0.0] * len(calibration.horizons)
+        """Per horizon: the judged fix's along-track z over the calibrated σ (0: none)."""
         self._along_m = 0.0
         self._odometer_m = 0.0
         self._pending_odometer_m = 0.0
@@ -490,10 +548,14 @@ class ConsistencyCheck:
             z = r / sigma
             self._cusum[i] = max(0.0, self._cusum[i] + z - lim.cusum_slack)
             along_r, along_z, persistent, odometer_m = math.nan, 0.0, False, 0.0
+            level = self.levels[i].level
+            self._judged_along_z[i] = 0.0
             if odometer is not None and not across and learnt_m >= ODOMETER_MIN_LEARNT_M:
                 odometer_m = self._odometer_m - a.odometer_m
                 along_r = (along_now - a.along_m) - odometer_scale * odometer_m
-                along_z = abs(along_r) / odometer.sigma_m(odometer_m, learnt_m, age)
+                calibrated = abs(along_r) / odometer.sigma_m(odometer_m, learnt_m, age)
+                self._judged_along_z[i] = calibrated
+                along_z = calibrated / level
             if odometer is not None and along_z > along_threshold:
                 self._over_since[i] = min(self._over_since[i], t_s)
                 persistent = t_s - self._over_since[i] >= odometer.persist_s - 1e-6
@@ -501,8 +563,8 @@ class ConsistencyCheck:
                 self._over_since[i] = math.inf
             results.append(HorizonResult(lim.horizon_s, age, r, sigma, d, lever, z,
                                          self._cusum[i], z_threshold, gps, dr, gapped, along_r,
-                                         odometer_m, learnt_m, along_z, along_threshold,
-                                         persistent))
+                                         odometer_m, learnt_m, along_z, level,
+                                         along_threshold, persistent))
             s = z / z_threshold
             if s > score:
                 score, worst, test = s, lim.horizon_s, "z"
@@ -553,7 +615,13 @@ class ConsistencyCheck:
             if mark is not None and self._odometer_m > mark[1]:  # a standstill teaches nothing
                 self.odometer.add(t_s, self._along_m - mark[0], self._odometer_m - mark[1])
             self._learn_mark = (self._along_m, self._odometer_m)
+            for level, z in zip(self.levels, self._judged_along_z, strict=True):
+                if z > 0.0:
+                    level.add(t_s, z)
         self.odometer.advance(t_s)
+        for level in self.levels:
+            level.advance(t_s)
+        self._judged_along_z = [0.0] * len(self.levels)
         if clean and ref.heading_known:
             if trusted and self._last_fix is not None and 0.0 < self._pending_s <= max_gap_s:
                 gps = (east_m - self._last_fix[0], north_m - self._last_fix[1])
@@ -587,6 +655,8 @@ class ConsistencyCheck:
         compared with — a drift has already moved the last clean fix — and that
         comparison's own σ joins the tolerance."""
         self.odometer.forget_pending()
+        for level in self.levels:
+            level.forget_pending()
         self._learn_mark = None
         if result is None or not result.alarm:
             return
@@ -641,3 +711,5 @@ class ConsistencyCheck:
         self._pending_odometer_m = 0.0
         self._pending_predicted = [0.0, 0.0]
         self.odometer.forget_pending()
+        for level in self.levels:
+            level.forget_pending()
