@@ -78,6 +78,7 @@ def test_short_end_to_end_evaluate_writes_the_report(tmp_path: Path) -> None:
                     assert 0.0 <= entry[metric]["mean"] <= 1.0, (attack, metric)
     small_bias = report["detectors"]["gpsguard"]["small-bias"]
     assert small_bias["runs"] == 1 and small_bias["sensitivity"]["mean"] > 0.95
+    assert len(small_bias["alarm_delay_s"]["sorted"]) == 1  # every run's alarm delay
     # the held offset after the ramp: the latched alarm stays, the per-epoch one does not
     assert small_bias["offset_sensitivity"]["mean"] > 0.95
     assert report["detectors"]["gpsguard-epoch"]["small-bias"]["offset_sensitivity"]["mean"] < 0.5

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -102,3 +103,16 @@ def summarise(values: list[float]) -> dict[str, float | None]:
 def median(values: list[float]) -> float | None:
     arr = np.asarray([v for v in values if not math.isnan(v)])
     return float(np.median(arr)) if arr.size else None
+
+
+def delay_summary(delays: list[float]) -> dict[str, Any]:
+    """Per-run delays (NaN: never alarmed): the median over the alarmed runs, the median of
+    all of them with a missed run counted as never (None when that is never), and every
+    delay in ascending order, the missed ones as None at the end."""
+    alarmed = sorted(d for d in delays if not math.isnan(d))
+    missed = len(delays) - len(alarmed)
+    every = np.asarray(alarmed + [math.inf] * missed)
+    whole = float(np.median(every)) if every.size else math.inf
+    return {"median": median(delays),
+            "median_counting_missed": whole if math.isfinite(whole) else None,
+            "sorted": [*alarmed, *[None] * missed]}

@@ -14,7 +14,7 @@ import numpy as np
 
 from gpsguard_tools.attacks import DRIFT_ATTACKS
 from gpsguard_tools.evaluate import ROWS, TaskResult
-from gpsguard_tools.metrics import median, summarise
+from gpsguard_tools.metrics import delay_summary, median, summarise
 
 PAPER_TABLE2 = {"turn-by-turn": 98.62, "stop": 99.96, "overshoot": 99.88, "small-bias": 98.38}
 METRICS = ("accuracy", "sensitivity", "specificity", "auc", "offset_sensitivity",
@@ -40,7 +40,7 @@ def build_report(results: Sequence[TaskResult], profile: str, sessions: Sequence
             # a drift is found by the alarm, not by one epoch's displacement
             delay_key = "alarm_delay_s" if attack in DRIFT_ATTACKS else "detection_delay_s"
             entry["detection_delay_s"] = {"median": median([r[delay_key] for r in runs])}
-            entry["alarm_delay_s"] = {"median": median([r["alarm_delay_s"] for r in runs])}
+            entry["alarm_delay_s"] = delay_summary([r["alarm_delay_s"] for r in runs])
             entry["runs"] = len(runs)
             entry["not_applicable"] = not_applicable.get((row, attack), 0)
             entry["missed_runs"] = sum(1 for r in runs if math.isnan(r[delay_key]))
@@ -94,6 +94,24 @@ def report_markdown(report: dict[str, Any]) -> str:
                          f"{'n/a' if delay is None else f'{delay:.2f}'} | "
                          f"{_pct(e['offset_sensitivity'])} | {e['runs']} | "
                          f"{e['missed_runs']} |")
+    drifts = [a for a in attacks if a in DRIFT_ATTACKS]
+    if drifts:
+        lines += ["", "## Drift attacks: every run's alarm", "",
+                  "Median alarm delay over the runs that alarmed, and over all runs with a "
+                  "run never alarmed counted as never (never: half or more of them); runs "
+                  "alarmed within 30 s and 60 s of the onset.", "",
+                  "| detector | attack | median, alarmed (s) | median, all (s) | within 30 s |"
+                  " within 60 s | runs |", "|---|---|---|---|---|---|---|"]
+        for row, per_attack in report["detectors"].items():
+            for attack in drifts:
+                d = per_attack[attack]["alarm_delay_s"]
+                alarmed, whole = d["median"], d["median_counting_missed"]
+                every = [x for x in d["sorted"] if x is not None]
+                lines.append(f"| {row} | {attack} | "
+                             f"{'n/a' if alarmed is None else f'{alarmed:.2f}'} | "
+                             f"{'never' if whole is None else f'{whole:.2f}'} | "
+                             f"{sum(x <= 30.0 for x in every)} | "
+                             f"{sum(x <= 60.0 for x in every)} | {len(d['sorted'])} |")
     lines += ["", "## Against the paper's Table 2 (accuracy %)", "",
               "| attack | published | " + " | ".join(ROWS) + " |",
               "|---|---|" + "---|" * len(ROWS)]
