@@ -28,8 +28,11 @@ CUSUM S ← max(0, S + z − k) per horizon, so a small but persistent excess ac
 Each comparison also checks the along-track distance against the wheel odometer
 (``OdometerModel``; on when the calibration has it): the GPS step of every fix since the
 one compared with, projected on the monitor's predicted direction (a heading 3° off
-shortens it by 0.14 %), summed, against the speedometer's distance times a scale learnt
-(``OdometerScale``) from trusted fixes once they are older than the longest horizon. A
+shortens it by 0.14 %; a standing car's on the last direction driven, so that each fix's
+noise cancels in the sum), summed, against the speedometer's distance times a scale learnt
+(``OdometerScale``) from trusted fixes once they are older than the longest horizon (from
+the distance between one trusted fix and the next, every fix between counted, never at a
+standstill). A
 tyre's scale does not change in minutes, so it need not follow the GPS the way the
 references' heading and scale must (a gyro bias wanders): a drift's along-track part shows
 in full where the slow reference absorbs most of it. Its expected error, in that one
@@ -38,7 +41,9 @@ axis, is
     σ_a² = σ_0² + 2·σ_w²·(1 − exp(−a/τ)) + (σ_s · D)² + q · D² / D_learnt
 
 (D the odometer distance of the comparison, D_learnt the distance the scale was learnt
-over, a the age of the fix compared with, τ the receiver's wandering error's). A
+over, a the age of the fix compared with, τ the receiver's wandering error's), for a
+receiver with a wandering error times the drive's own level (``AlongLevel``: the
+calibration covers its worst receiver, a drive's is often quieter). A
 comparison counts only once its z has been over its threshold for ``persist_s`` (the
 calibration's longest multipath step: a jump lasts seconds, a drift goes on); a latch
 clears only once every along-track z is under its threshold (the scale is learnt, not
