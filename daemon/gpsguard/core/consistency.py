@@ -369,7 +369,8 @@ class AlongLevel:
     √(mean z² / the calibration's), each z² at most 1 (a multipath jump is not the
     receiver's level), the calibration's mean counted as ``prior_n`` comparisons. The
     calibration has to cover its worst receiver; a drive's own may be several times
-    quieter (on 40 fresh consumer drives the level over a whole drive was 0.3–1.5). As
+    quieter (over each of 45 consumer drives, 5 calibration and 40 fresh ones, the 60 s
+    horizon's level was 0.32–1.45). As
     the odometer scale, it learns only from trusted fixes once they are ``delay_s`` old,
     and drops those pending when an alarm is raised: a drift must not teach it first."""
 
