@@ -327,14 +327,37 @@ ODOMETER_MIN_LEARNT_M = 1000.0
 """The along-track check starts once the scale has been learnt over this distance."""
 
 
-class OdometerScale:
-    """The odometer's scale against the GPS along-track distance, learnt from trusted
-    fixes only once they are ``delay_s`` old (a drift must not teach it before the
-    horizons could see it), with a memory of ``ODOMETER_MEMORY_M``."""
+class _LearntWhenOld:
+    """What trusted fixes teach, learnt only once they are ``delay_s`` old (a drift must
+    not teach it before the horizons could see it); dropped while still pending when an
+    alarm is raised."""
 
     def __init__(self, delay_s: float) -> None:
         self.delay_s = delay_s
-        self._queue: deque[tuple[float, float, float]] = deque()
+        self._queue: deque[tuple[float, tuple[float, ...]]] = deque()
+
+    def _pend(self, t_s: float, *values: float) -> None:
+        self._queue.append((t_s, values))
+
+    def _learn(self, *values: float) -> None:
+        raise NotImplementedError
+
+    def advance(self, t_s: float) -> None:
+        queue = self._queue
+        while queue and queue[0][0] <= t_s - self.delay_s:
+            self._learn(*queue.popleft()[1])
+
+    def forget_pending(self) -> None:
+        """Values not yet learnt are suspect (an alarm was raised): drop them."""
+        self._queue.clear()
+
+
+class OdometerScale(_LearntWhenOld):
+    """The odometer's scale against the GPS along-track distance, learnt from trusted
+    fixes once they are ``delay_s`` old, with a memory of ``ODOMETER_MEMORY_M``."""
+
+    def __init__(self, delay_s: float) -> None:
+        super().__init__(delay_s)
         self._along = 0.0
         self._odometer = 0.0
 
@@ -349,22 +372,16 @@ class OdometerScale:
 
     def add(self, t_s: float, along_m: float, odometer_m: float) -> None:
         """A trusted fix's increments; learnt once ``delay_s`` has passed."""
-        self._queue.append((t_s, along_m, odometer_m))
+        self._pend(t_s, along_m, odometer_m)
 
-    def advance(self, t_s: float) -> None:
-        queue = self._queue
-        while queue and queue[0][0] <= t_s - self.delay_s:
-            _, along, odometer = queue.popleft()
-            keep = math.exp(-odometer / ODOMETER_MEMORY_M)
-            self._along = self._along * keep + along
-            self._odometer = self._odometer * keep + odometer
-
-    def forget_pending(self) -> None:
-        """Increments not yet learnt are suspect (an alarm was raised): drop them."""
-        self._queue.clear()
+    def _learn(self, *values: float) -> None:
+        along, odometer = values
+        keep = math.exp(-odometer / ODOMETER_MEMORY_M)
+        self._along = self._along * keep + along
+        self._odometer = self._odometer * keep + odometer
 
 
-class AlongLevel:
+class AlongLevel(_LearntWhenOld):
     """One horizon's along-track error level on this drive against the calibration drives':
     √(mean z² / the calibration's), each z² at most 1 (a multipath jump is not the
     receiver's level), the calibration's mean counted as ``prior_n`` comparisons. The
@@ -376,13 +393,12 @@ class AlongLevel:
 
     def __init__(self, mean_z2: float, delay_s: float, prior_n: float, memory_n: float,
                  floor: float) -> None:
+        super().__init__(delay_s)
         self.mean_z2 = mean_z2
-        self.delay_s = delay_s
         self.floor = floor
         self._keep = 1.0 - 1.0 / memory_n
         self._sum = prior_n * mean_z2
         self._n = prior_n
-        self._queue: deque[tuple[float, float]] = deque()
 
     @property
     def level(self) -> float:
@@ -391,17 +407,12 @@ class AlongLevel:
         return max(self.floor, math.sqrt(self._sum / self._n / self.mean_z2))
 
     def add(self, t_s: float, z: float) -> None:
-        self._queue.append((t_s, min(z * z, 1.0)))
+        self._pend(t_s, min(z * z, 1.0))
 
-    def advance(self, t_s: float) -> None:
-        queue = self._queue
-        while queue and queue[0][0] <= t_s - self.delay_s:
-            _, z2 = queue.popleft()
-            self._sum = self._sum * self._keep + z2
-            self._n = self._n * self._keep + 1.0
-
-    def forget_pending(self) -> None:
-        self._queue.clear()
+    def _learn(self, *values: float) -> None:
+        (z2,) = values
+        self._sum = self._sum * self._keep + z2
+        self._n = self._n * self._keep + 1.0
 
 
 @dataclass
@@ -526,6 +537,7 @@ class ConsistencyCheck:
                     and self._last_fix_s > -math.inf):
                 self._settled_s = t_s + self.config.gap_settle_s
         along_now = self._along_track(t_s, east_m, north_m, max_gap_s)
+        self._judged_along_z = [0.0] * len(self.levels)
         if self.warming_up:
             return ConsistencyResult((), 0.0, 0.0)
         odometer = self.calibration.odometer
@@ -555,7 +567,6 @@ class ConsistencyCheck:
             self._cusum[i] = max(0.0, self._cusum[i] + z - lim.cusum_slack)
             along_r, along_z, persistent, odometer_m = math.nan, 0.0, False, 0.0
             level = self.levels[i].level
-            self._judged_along_z[i] = 0.0
             if odometer is not None and not across and learnt_m >= ODOMETER_MIN_LEARNT_M:
                 odometer_m = self._odometer_m - a.odometer_m
                 along_r = (along_now - a.along_m) - odometer_scale * odometer_m
@@ -627,7 +638,6 @@ class ConsistencyCheck:
         self.odometer.advance(t_s)
         for level in self.levels:
             level.advance(t_s)
-        self._judged_along_z = [0.0] * len(self.levels)
         if clean and ref.heading_known:
             if trusted and self._last_fix is not None and 0.0 < self._pending_s <= max_gap_s:
                 gps = (east_m - self._last_fix[0], north_m - self._last_fix[1])
@@ -660,9 +670,7 @@ class ConsistencyCheck:
         the slow reference puts the car, dead-reckoned from the fix the firing horizon
         compared with — a drift has already moved the last clean fix — and that
         comparison's own σ joins the tolerance."""
-        self.odometer.forget_pending()
-        for level in self.levels:
-            level.forget_pending()
+        self._forget_pending()
         self._learn_mark = None
         if result is None or not result.alarm:
             return
@@ -672,6 +680,12 @@ class ConsistencyCheck:
         self.track = _Track(a.gps_east_m + self._dr[0] - a.dr_east_m,
                             a.gps_north_m + self._dr[1] - a.dr_north_m,
                             base_sigma_m=fired.sigma_m)
+
+    def _forget_pending(self) -> None:
+        """What trusted fixes taught but is not yet learnt may be the attack: drop it."""
+        self.odometer.forget_pending()
+        for level in self.levels:
+            level.forget_pending()
 
     def track_agrees(self, east_m: float, north_m: float) -> tuple[bool, float, float]:
         """(agrees, residual m, tolerance m) of a fix against the latched track."""
@@ -716,6 +730,4 @@ class ConsistencyCheck:
         self._learn_mark = None
         self._pending_odometer_m = 0.0
         self._pending_predicted = [0.0, 0.0]
-        self.odometer.forget_pending()
-        for level in self.levels:
-            level.forget_pending()
+        self._forget_pending()
