@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable, Iterator
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -15,9 +16,9 @@ import can
 import pytest
 
 from gpsguard.frames import DaemonState, FrameCodec
-from gpsguard.runtime import service
+from gpsguard.runtime import assemble, service
 from gpsguard.runtime.assemble import build_daemon
-from gpsguard.runtime.service import CAN_BEHIND_MAX_S
+from gpsguard.runtime.service import CAN_BEHIND_MAX_S, Schedule
 from gpsguard_tools import demo
 from gpsguard_tools.demo import ScenarioResult, demo_config_text, run_events
 from gpsguard_tools.replay import Event, drive_events, gps_track
@@ -54,7 +55,11 @@ def test_silent_can_inputs_report_can_stale_and_never_spoofing(tmp_path: Path) -
 
 STALLS_S = (20.0, 32.0, 44.0)
 STALL_S = 1.6
-"""Drive seconds the daemon's CAN receive thread stops running, at each of ``STALLS_S``."""
+"""Drive seconds the daemon's CAN receive thread stops running, at each of ``STALLS_S``:
+longer than the GPS's ``stale_after_s`` (1.5 s), shorter than the longest CAN wait."""
+STATUS_PERIOD_S = 0.1
+"""STATUS every epoch in the stalled runs, so that no state between two 1 Hz STATUS frames
+goes unseen."""
 
 
 class DaemonBus(can.BusABC):
@@ -112,6 +117,7 @@ class StalledReceiver(DaemonBus):
 
 
 def _stalled_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> list[tuple[float, int]]:
+    monkeypatch.setattr(assemble, "Schedule", partial(Schedule, status_period_s=STATUS_PERIOD_S))
     drive = synthesize_drive(21, 1.0)
     bus, result = run_wrapped(tmp_path, monkeypatch, StalledReceiver,
                               drive_events(drive, gps_track(drive, 10.0), FrameCodec()), 4.0)
@@ -124,11 +130,14 @@ def _stalled_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> list[tuple[
 def test_a_stalled_receive_thread_is_not_a_silent_bus(tmp_path: Path,
                                                       monkeypatch: pytest.MonkeyPatch) -> None:
     """Epochs wait for the frames a starved receive thread has yet to take, instead of
-    calling the bus stale; the control, without the longer wait, does call it stale."""
+    calling the bus stale; the control, without the longer wait, does call it stale. And
+    the GPS is not called unavailable while its fixes wait longer than ``stale_after_s``."""
     monkeypatch.setattr(service, "CAN_BEHIND_MAX_S", 0.0)
     control = _stalled_run(tmp_path / "control", monkeypatch)
     assert any(s == DaemonState.CAN_STALE for t, s in control if t > 10.0), control
     monkeypatch.setattr(service, "CAN_BEHIND_MAX_S", CAN_BEHIND_MAX_S)
     states = _stalled_run(tmp_path / "waits", monkeypatch)
-    after_start = [s for t, s in states if t > 10.0]
-    assert after_start and all(s == DaemonState.OK for s in after_start), states
+    after_start = [(round(t, 2), s) for t, s in states if t > 10.0]
+    assert len(after_start) > 400, states
+    not_ok = [(t, DaemonState(s).label) for t, s in after_start if s != DaemonState.OK]
+    assert not not_ok, not_ok

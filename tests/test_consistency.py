@@ -207,7 +207,8 @@ def test_the_daemon_state_follows_the_latch_and_says_why_it_cleared() -> None:
     tracker = StateTracker(gps_stale_s=2.0)
     transitions: list[tuple[str, float, str | None]] = []
     for v in straight_drive(latched_monitor(), 100.0, spoof):
-        tracker.on_epoch(v.t_s, True, False)
+        tracker.on_fix(v.t_s)
+        tracker.on_epoch(v.t_s, can_stale=False)
         step = tracker.on_verdict(v, f"e{len(transitions)}")
         if step is not None:
             transitions.append((step[0], v.t_s, step[1].clear_reason))

@@ -188,12 +188,15 @@ def test_a_gpsd_line_without_end_is_dropped_once_it_is_too_long() -> None:
 
 def test_losing_the_link_reports_gps_unavailable_at_once_and_ignores_older_fixes() -> None:
     states = StateTracker(gps_stale_s=1.5)
-    states.on_epoch(10.0, gps_valid=True, can_stale=False)
-    states.on_epoch(10.1, gps_valid=True, can_stale=False)
+    states.on_fix(10.0)
+    states.on_fix(10.1)
+    states.on_epoch(10.0, can_stale=False)
     assert states.state is DaemonState.OK
     states.gps_link_lost(10.2)
     assert states.state is DaemonState.GPS_UNAVAILABLE
-    states.on_epoch(10.15, gps_valid=True, can_stale=False)  # still waiting for its CAN data
+    states.on_epoch(10.1, can_stale=False)  # judged after its CAN data came
     assert states.state is DaemonState.GPS_UNAVAILABLE
-    states.on_epoch(11.0, gps_valid=True, can_stale=False)  # after the reconnection
+    states.on_fix(10.15)  # placed before the loss
+    assert states.state is DaemonState.GPS_UNAVAILABLE
+    states.on_fix(11.0)  # after the reconnection
     assert states.state is DaemonState.OK

@@ -71,6 +71,25 @@ def test_a_position_jump_at_1_hz_is_flagged() -> None:
     assert flagged and abs(flagged[0].t_s - 40.05) < 1.1
 
 
+def test_an_epoch_is_counted_when_it_is_placed_and_a_dropped_one_is_never_judged() -> None:
+    """The daemon places an epoch on arrival and judges it once its CAN frames are in; what
+    placing says (its steps, dropped or not) is what judging does: STATUS counts a fix by it."""
+    p = pipeline()
+    for i in range(301):
+        p.on_speed(i * 0.01, 0.0)
+        p.on_yaw_rate(i * 0.01, 0.0)
+    utc0 = 1_700_000_000.0
+    offsets = (0.1, 0.2, 0.2, 0.1, 0.3, 0.35, 0.5, 2.9, -120.0, -119.9)
+    placed = [p.place(epoch(utc0 + dt, 37.4, -122.0, 0.1 + k * 0.01))
+              for k, dt in enumerate(offsets)]
+    assert [(e.steps, e.restart) for e in placed] == [
+        (0, False), (1, False), (None, False), (None, False), (1, False), (None, False),
+        (2, False), (24, False), (1, True), (1, False)]
+    assert (p.dropped_epochs, p.decimated_epochs, p.utc_jumps) == (2, 1, 1)
+    results = [p.process(e) for e in placed]
+    assert [r is None for r in results] == [e.dropped for e in placed]
+
+
 def test_an_epoch_is_judged_at_once_when_the_newest_frames_are_within_the_hold() -> None:
     """The window's last grid sample is 5 ms before the fix; frames up to ``can_hold_s``
     older than that are enough, anything older makes the epoch wait for the next frame."""

@@ -107,6 +107,11 @@ class GpsEpoch:
     altitude_m: float | None = None
     gns_mode: str | None = None
 
+    @property
+    def has_position(self) -> bool:
+        """A usable fix that gives a position (a valid RMC alone can lack one)."""
+        return self.valid and self.lat_deg is not None and self.lon_deg is not None
+
 
 @dataclass
 class NmeaStats:

@@ -42,10 +42,16 @@ class StateTracker:
         self.can_stale = False
         self.link_lost_s: float | None = None
 
-    def on_epoch(self, t_s: float, gps_valid: bool, can_stale: bool) -> None:
-        # a fix from before the link was lost (still waiting for its CAN data) is not a fix now
-        if gps_valid and (self.link_lost_s is None or t_s > self.link_lost_s):
+    def on_fix(self, t_s: float) -> None:
+        """A fix with a position arrived (fix time ``t_s``), judged or not yet: an epoch that
+        waits for its CAN frames is still a fix the GPS gave."""
+        # a fix from before the link was lost is not a fix now
+        if self.link_lost_s is None or t_s > self.link_lost_s:
             self.last_fix_s = t_s
+        self._refresh(t_s)
+
+    def on_epoch(self, t_s: float, can_stale: bool) -> None:
+        """An epoch was judged; ``can_stale``: without CAN frames up to its time."""
         self.can_stale = can_stale
         self._refresh(t_s)
 

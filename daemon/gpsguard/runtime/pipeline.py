@@ -43,6 +43,15 @@ class PlacedEpoch:
     """Its UTC time, unwrapped across midnights."""
     after_link_loss: bool = False
     """The first epoch after the GPS link was lost and reopened: no displacement across the gap."""
+    steps: int | None = 1
+    """0.1 s steps since the previous epoch: 0 for the first; None for one that is dropped (a
+    repeated or out-of-order epoch, or every other one of a receiver faster than 10 Hz)."""
+    restart: bool = False
+    """A GPS gap or a jump of the receiver's clock before this epoch: one step, from afresh."""
+
+    @property
+    def dropped(self) -> bool:
+        return self.steps is None
 
 
 @dataclass(frozen=True)
@@ -86,7 +95,32 @@ class LivePipeline:
     def place(self, epoch: GpsEpoch, after_link_loss: bool = False) -> PlacedEpoch:
         """Put an epoch on the daemon clock (call once, when it arrives)."""
         t_fix = self.utc.map(epoch.utc_time_s, epoch.receive_s) - self.gps_latency_s
-        return PlacedEpoch(epoch, t_fix, self.utc.utc_s, after_link_loss)
+        steps, restart = self._count_steps(self.utc.utc_s)
+        return PlacedEpoch(epoch, t_fix, self.utc.utc_s, after_link_loss, steps, restart)
+
+    def _count_steps(self, utc_s: float) -> tuple[int | None, bool]:
+        """The steps since the previous epoch placed (see ``PlacedEpoch.steps``). Counted as
+        epochs are placed; they are processed in the same order. The interval comes from the
+        receiver's own clock (exact); the mapping onto the daemon clock only places the CAN
+        window, so a late delivery never stretches it."""
+        if self._last_utc_s is None:
+            self._last_utc_s = utc_s
+            return 0, False
+        elapsed = utc_s - self._last_utc_s
+        if -MAX_STEPS * STEP_S <= elapsed <= 0.0:
+            self.dropped_epochs += 1  # a repeated or out-of-order epoch
+            return None, False
+        if 0.0 < elapsed < STEP_S - DECIMATE_TOLERANCE_S:
+            self.decimated_epochs += 1  # a receiver faster than 10 Hz: every other one
+            return None, False
+        steps = int(round(elapsed / STEP_S))
+        self._last_utc_s = utc_s
+        if not 0 < steps <= MAX_STEPS:
+            # a GPS gap, or the receiver's clock jumped (a reset; a spoofer). Backwards too:
+            # waiting for UTC to pass the old time again would blind the detector for that long
+            self.utc_jumps += elapsed < 0.0
+            return 1, True
+        return steps, False
 
     def can_ready(self, placed: PlacedEpoch) -> bool:
         """Can the epoch be judged now? Yes once each CAN signal's newest frame is at most
@@ -101,32 +135,18 @@ class LivePipeline:
         return self.process(self.place(epoch))
 
     def process(self, placed: PlacedEpoch) -> EpochResult | None:
-        """Process one placed epoch; None when it is a duplicate or out of order."""
-        epoch, t_fix, utc_s = placed.epoch, placed.t_s, placed.utc_s
+        """Process one placed epoch, in the order they were placed; None when it is dropped."""
+        epoch, t_fix, steps = placed.epoch, placed.t_s, placed.steps
         if placed.after_link_loss:
             # whatever the receiver says next, it is not compared with a fix from before the gap
             self.monitor.restart_gps()
         fix = self._fix(epoch, t_fix)
-        if self._last_utc_s is None:
-            self._last_utc_s = utc_s
+        if steps is None:
+            return None
+        if steps == 0:
             return EpochResult(t_fix, None, fix is not None, False)
-        # the interval comes from the receiver's own clock (exact); the mapping onto the
-        # daemon clock only places the CAN window, so a late delivery never stretches it
-        elapsed = utc_s - self._last_utc_s
-        if -MAX_STEPS * STEP_S <= elapsed <= 0.0:
-            self.dropped_epochs += 1  # a repeated or out-of-order epoch
-            return None
-        if 0.0 < elapsed < STEP_S - DECIMATE_TOLERANCE_S:
-            self.decimated_epochs += 1  # a receiver faster than 10 Hz: every other one
-            return None
-        steps = int(round(elapsed / STEP_S))
-        self._last_utc_s = utc_s
-        if not 0 < steps <= MAX_STEPS:
-            # a GPS gap, or the receiver's clock jumped (a reset; a spoofer). Backwards too:
-            # waiting for UTC to pass the old time again would blind the detector for that long
-            self.utc_jumps += elapsed < 0.0
+        if placed.restart:
             self.monitor.sensors_lost()
-            steps = 1
         return self._run_steps(t_fix - steps * STEP_S, t_fix, steps, fix)
 
     def _run_steps(self, start: float, end: float, steps: int, fix: GpsFix | None) -> EpochResult:

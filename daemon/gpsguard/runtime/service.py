@@ -335,7 +335,11 @@ class Daemon:
 
     def _on_epoch(self, epoch: GpsEpoch) -> None:
         self.recorder.on_nmea(epoch.raw_lines, epoch.receive_s)
-        self._waiting.append(self.pipeline.place(epoch, after_link_loss=self._gps_restart))
+        placed = self.pipeline.place(epoch, after_link_loss=self._gps_restart)
+        if epoch.has_position and not placed.dropped:
+            # the GPS has a fix now, even while the epoch waits for its CAN frames
+            self.states.on_fix(placed.t_s)
+        self._waiting.append(placed)
         self._gps_restart = False
         self._process_ready(self.clock.monotonic())
 
@@ -353,7 +357,7 @@ class Daemon:
         result = self.pipeline.process(placed)
         if result is None:
             return
-        self.states.on_epoch(result.t_s, result.gps_valid, result.can_stale)
+        self.states.on_epoch(result.t_s, result.can_stale)
         if result.verdict is not None:
             self._on_verdict(result, result.verdict, epoch)
 
