@@ -172,6 +172,29 @@ def test_one_outage_is_reported_once_however_often_it_fails() -> None:
     assert events[2][1][0] == 4
 
 
+def test_a_receive_counts_as_looked_only_once_its_frame_is_handed_on() -> None:
+    """Whoever reads ``polled_s`` and then takes the frames handed on has every frame the
+    thread had received by that time: the daemon gives up on an epoch's frames by it."""
+    ticks = iter(range(1, 100))
+    seen: list[float] = []
+    frames: queue.Queue[float] = queue.Queue()
+
+    def on_frame(msg: can.Message) -> None:
+        seen.append(link.polled_s)
+        frames.put(link.polled_s)
+
+    link = CanLink(FakeBus("a", 3, quiet=False), None, on_frame, lambda kind, item: None, FAST,
+                   now=lambda: float(next(ticks)))
+    link.start()
+    for _ in range(3):
+        frames.get(timeout=TIMEOUT_S)
+    link.stop()
+    # each receive looks at 1, 2, 3 on the clock; during a frame's hand-on the link still
+    # says it last looked at the receive before
+    assert seen == [-math.inf, 1.0, 2.0]
+    assert link.polled_s >= 3.0
+
+
 def test_sends_go_to_the_current_bus() -> None:
     first = FakeBus("old", 1, can.CanOperationError("bus gone"))
     fresh = FakeBus("new", 1)

@@ -90,7 +90,9 @@ class CanLink:
         self.now = now
         self.polled_s = -math.inf
         """When (on ``now``) a receive last returned, with a frame or after its timeout: the
-        last time this thread looked at the bus. Far behind ``now``, the thread has not run."""
+        last time this thread looked at the bus. Far behind ``now``, the thread has not run.
+        Set only once that receive's frame is handed to ``on_frame``: whoever reads it, then
+        takes what ``on_frame`` was given, has every frame received by then."""
         self._outage_s: float | None = None
         """When the current outage began (monotonic s); None while frames flow."""
         self._attempt = 0
@@ -128,8 +130,9 @@ class CanLink:
                 self.polled_s = self.now()  # looked, and the bus is not there
                 self._on_failure(exc)
                 continue
-            self.polled_s = self.now()
+            looked_s = self.now()
             if msg is None:
+                self.polled_s = looked_s
                 self._quiet = True
                 continue
             if self._outage_s is not None and self._is_new(msg):
@@ -138,6 +141,7 @@ class CanLink:
                 self._attempt = 0
             self._last_stamp_s = msg.timestamp
             self.on_frame(msg)
+            self.polled_s = looked_s
 
     def _is_new(self, msg: can.Message) -> bool:
         """Frames after an error may be ones queued before it (a link that went down still

@@ -137,6 +137,9 @@ class Daemon:
         self._inbox: deque[tuple[can.Message, float]] = deque()
         self._can_behind_s = 0.0
         """How long after its stamp the newest frame was taken from the socket."""
+        self._can_polled_s = -math.inf
+        """``CanLink.polled_s`` as it was when the inbox was last taken: every frame the
+        receive thread had by then has been taken too (read later, it may not have been)."""
         self._want_can = False
         """Set by the loop while an epoch waits for CAN: then a frame wakes it."""
         self._deadlines: dict[str, float] = dict.fromkeys(
@@ -232,10 +235,11 @@ class Daemon:
         waited = now - placed.t_s
         if waited >= CAN_WAIT_S + CAN_BEHIND_MAX_S or (self._can_failing and waited >= CAN_WAIT_S):
             return True  # waited the longest, or the receiver has said the bus is gone
-        return waited >= self._can_wait_s() and self.link.polled_s >= placed.t_s + CAN_WAIT_S
+        return waited >= self._can_wait_s() and self._can_polled_s >= placed.t_s + CAN_WAIT_S
 
     def _take_can(self) -> None:
         """Every frame the Notifier has received so far, in order of arrival."""
+        self._can_polled_s = self.link.polled_s
         inbox = self._inbox
         while inbox:
             msg, receipt_s = inbox.popleft()
