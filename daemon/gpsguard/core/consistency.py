@@ -387,9 +387,9 @@ class AlongLevel(_LearntWhenOld):
     receiver's level), the calibration's mean counted as ``prior_n`` comparisons. The
     calibration has to cover its worst receiver; a drive's own may be several times
     quieter (over each of 45 consumer drives, 5 calibration and 40 fresh ones, the 60 s
-    horizon's level was 0.32–1.45). As
-    the odometer scale, it learns only from trusted fixes once they are ``delay_s`` old,
-    and drops those pending when an alarm is raised: a drift must not teach it first."""
+    horizon's level was 0.32–1.45). As the odometer scale, it learns only from trusted
+    fixes once they are ``delay_s`` old, and drops those pending when an alarm is raised:
+    a drift must not teach it first."""
 
     def __init__(self, mean_z2: float, delay_s: float, prior_n: float, memory_n: float,
                  floor: float) -> None:
@@ -599,7 +599,8 @@ class ConsistencyCheck:
     def _along_track(self, t_s: float, east_m: float, north_m: float,
                      max_gap_s: float) -> float:
         """The along-track distance summed up to this fix: its GPS step from the last one
-        judged, projected on the predicted direction (nothing across a gap)."""
+        judged, projected on the predicted direction, a standing car's on the last direction
+        driven (nothing across a gap)."""
         last, step = self._judged, None
         pe, pn = self._pending_predicted
         length = math.hypot(pe, pn)

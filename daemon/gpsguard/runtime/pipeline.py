@@ -61,7 +61,6 @@ class EpochResult:
     t_s: float
     """The epoch's time on the daemon clock."""
     verdict: Verdict | None
-    gps_valid: bool
     can_stale: bool
 
 
@@ -144,7 +143,7 @@ class LivePipeline:
         if steps is None:
             return None
         if steps == 0:
-            return EpochResult(t_fix, None, fix is not None, False)
+            return EpochResult(t_fix, None, False)
         if placed.restart:
             self.monitor.sensors_lost()
         return self._run_steps(t_fix - steps * STEP_S, t_fix, steps, fix)
@@ -165,7 +164,7 @@ class LivePipeline:
             motion = self.front_end.process(speed, yaw)
             body = self.predictor.predict_body(motion.features)
             verdict = self.monitor.update(motion, body, fix if j == steps - 1 else None)
-        return EpochResult(end, verdict, fix is not None, stale)
+        return EpochResult(end, verdict, stale)
 
     def _fix(self, epoch: GpsEpoch, t_fix: float) -> GpsFix | None:
         if not epoch.valid or epoch.lat_deg is None or epoch.lon_deg is None:
