@@ -48,6 +48,7 @@ class Gpsfake:
 
     def __init__(self, port: int, log_path: Path) -> None:
         self.port = port
+        self.log_path = log_path
         self.proc = subprocess.Popen(["gpsfake", "-q", "-S", "-P", str(port), str(LOG)],
                                      stdout=log_path.open("ab"), stderr=subprocess.STDOUT,
                                      start_new_session=True)
@@ -63,6 +64,41 @@ class Gpsfake:
             except OSError:
                 threading.Event().wait(0.05)
         raise AssertionError(f"gpsd did not listen on {self.port} within {WAIT_S} s")
+
+    def wait_device(self) -> None:
+        """Block until gpsd has gpsfake's pty: gpsd listens before gpsfake adds it."""
+        deadline = time.monotonic() + WAIT_S
+        while time.monotonic() < deadline:
+            if b'"path"' in self._devices():
+                return
+            threading.Event().wait(0.05)
+        raise AssertionError(f"gpsd had no device within {WAIT_S} s: {self._devices()!r}")
+
+    def _devices(self) -> bytes:
+        """gpsd's reply to ?DEVICES (after its VERSION line), or what went wrong."""
+        assert self.proc.poll() is None, "gpsfake exited"
+        reply = b""
+        try:
+            with socket.create_connection(("127.0.0.1", self.port), timeout=1.0) as sock:
+                sock.settimeout(1.0)
+                sock.sendall(b"?DEVICES;\n")
+                while b'"DEVICES"' not in reply:
+                    chunk = sock.recv(4096)
+                    if not chunk:
+                        break
+                    reply += chunk
+        except OSError as exc:
+            reply += f"(gpsd: {exc!r})".encode()
+        return reply
+
+    def diagnose(self) -> str:
+        """What gpsfake and its gpsd say now, for a failure message: gpsfake's exit status,
+        gpsd's device list (is the pty there, activated?) and the end of gpsfake's log."""
+        status = self.proc.poll()
+        reply = self._devices() if status is None else b"(gpsfake exited)"
+        log = self.log_path.read_bytes()[-2000:]
+        return (f"gpsfake exit status {status}; gpsd said {reply!r}; "
+                f"gpsfake log ends {log!r}")
 
     def stop(self) -> None:
         if self.proc.poll() is None:
@@ -140,6 +176,7 @@ def test_nmea_from_gpsd_arrives_whole_and_gpsd_going_away_is_reconnected(
     assert source.name == f"gpsd://127.0.0.1:{port}"
     gpsfakes.append(Gpsfake(port, tmp_path / "gpsfake.log"))
     gpsfakes[0].wait_listening()
+    gpsfakes[0].wait_device()  # what is tested is the client, not gpsd's late devices
     got = Received()
     stop = threading.Event()
     thread = threading.Thread(target=source.run, daemon=True, args=(
@@ -147,7 +184,11 @@ def test_nmea_from_gpsd_arrives_whole_and_gpsd_going_away_is_reconnected(
     thread.start()
     try:
         got.wait_link(True)
-        got.wait_epochs(20)
+        try:
+            got.wait_epochs(20)
+        except queue.Empty:  # seen once in a clean-clone CI run (2026-12-18): connected, nothing for 60 s
+            raise AssertionError(f"no NMEA from gpsd within {WAIT_S} s; "
+                                 f"{gpsfakes[0].diagnose()}") from None
         gpsfakes[0].stop()
         lost_at = got.wait_link(False)
         threading.Event().wait(2.0)  # gpsd stays away for a while: connections are refused
