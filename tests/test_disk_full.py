@@ -4,7 +4,7 @@ in STATUS, and logging resumes — with the gap recorded — when space returns.
 The log folder is a real 1 MiB tmpfs (root; CI runs as root), room for the log and a freeze
 frame once the filler is gone. Where mounting is not permitted the same scenario runs with
 ENOSPC injected at the file-write boundary instead
-(``faultlog.write_all`` and the freeze frames' atomic write), and says so.
+(``faultlog.files.write_all`` and the freeze frames' atomic write), and says so.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ class Disk:
         self.full = False
         self.filled_bytes = 0
         if not real:  # injected: every write of the log fails while "full"
-            write_all, write_atomic = faultlog.write_all, faultlog._write_atomic
+            write_all, write_atomic = faultlog.files.write_all, faultlog.files.write_atomic
 
             def refusing_write_all(fd: int, data: bytes) -> None:
                 if self.full:
@@ -70,8 +70,8 @@ class Disk:
                     raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
                 write_atomic(path, fill)
 
-            monkeypatch.setattr(faultlog, "write_all", refusing_write_all)
-            monkeypatch.setattr(faultlog, "_write_atomic", refusing_write_atomic)
+            monkeypatch.setattr(faultlog.files, "write_all", refusing_write_all)
+            monkeypatch.setattr(faultlog.files, "write_atomic", refusing_write_atomic)
 
     def at(self, t_rel_s: float, data: bytes) -> bytes:
         if not self.full and FULL_FROM_S <= t_rel_s < FULL_UNTIL_S:
@@ -129,7 +129,7 @@ def test_a_full_log_disk_costs_records_but_never_an_alert(tmp_path: Path,
     active = [t - result.start_s for t, s in result.capture.alerts if s["ACTIVE"]]
     assert sum(FULL_FROM_S < t < FULL_UNTIL_S for t in active) > 50  # 10 Hz while full
     # said once, and once more when it came back, with the count
-    failed = [r for r in caplog.records if r.name == "gpsguard.faultlog" and "write failed" in
+    failed = [r for r in caplog.records if r.name.startswith("gpsguard.faultlog") and "write failed" in
               r.getMessage() and "fault log" in r.getMessage()]
     assert len(failed) == 1, [r.getMessage() for r in failed]
     back = [r.getMessage() for r in caplog.records if "writing again after" in r.getMessage()]

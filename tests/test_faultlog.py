@@ -91,7 +91,7 @@ def test_a_written_record_is_fsynced_and_survives_reopening(tmp_path: Path,
         synced.append(os.fstat(fd).st_size)
         real_fsync(fd)
 
-    monkeypatch.setattr(faultlog.os, "fsync", spy)
+    monkeypatch.setattr(os, "fsync", spy)
     FaultLog(tmp_path, 10_000, 1).write({"kind": "onset", "event_id": "e1"})
     line = (tmp_path / "faults.jsonl").read_bytes()
     assert line.endswith(b"\n") and len(line) in synced  # synced with the whole record in
@@ -126,18 +126,18 @@ def test_disk_full_does_not_raise_and_logging_resumes(tmp_path: Path, monkeypatc
     now = [0.0]
     log = FaultLog(tmp_path, 100_000, 1, clock=lambda: now[0])
     log.write({"kind": "onset", "event_id": "before"})
-    real_write_all = faultlog.write_all
+    real_write_all = faultlog.files.write_all
 
     def half_then_full(fd: int, data: bytes) -> None:
         os.write(fd, data[: len(data) // 2])
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(faultlog, "write_all", half_then_full)
+    monkeypatch.setattr(faultlog.files, "write_all", half_then_full)
     with caplog.at_level(logging.WARNING, logger="gpsguard.faultlog"):
         for i in range(3):
             log.write({"kind": "sample", "event_id": "during", "seq": i})
         assert not log.healthy and log.lost == 3
-        monkeypatch.setattr(faultlog, "write_all", real_write_all)
+        monkeypatch.setattr(faultlog.files, "write_all", real_write_all)
         now[0] = faultlog.SETTLE_S
         log.write({"kind": "clear", "event_id": "after"})
     assert log.healthy and log.lost == 3
@@ -155,7 +155,7 @@ def test_a_disk_hovering_at_full_is_one_outage_said_once(tmp_path: Path,
                                                          caplog: pytest.LogCaptureFixture) -> None:
     now = [0.0]
     log = FaultLog(tmp_path, 100_000, 1, clock=lambda: now[0])
-    real_write_all = faultlog.write_all
+    real_write_all = faultlog.files.write_all
     fits = iter([False, False, True, False, True, True, False, False] + [True] * 30)
 
     def sometimes_full(fd: int, data: bytes) -> None:
@@ -163,7 +163,7 @@ def test_a_disk_hovering_at_full_is_one_outage_said_once(tmp_path: Path,
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         real_write_all(fd, data)
 
-    monkeypatch.setattr(faultlog, "write_all", sometimes_full)
+    monkeypatch.setattr(faultlog.files, "write_all", sometimes_full)
     with caplog.at_level(logging.WARNING, logger="gpsguard.faultlog"):
         for i in range(38):
             now[0] = i * 1.0  # one record a second
