@@ -1,9 +1,8 @@
-"""Fault log: one safe JSON line per record, rotation, durability, disk full, freeze frames,
-and the ``gpsguard faults`` command that reads them back."""
+"""Fault log: one safe JSON line per record, rotation, durability, disk full, freeze frames;
+the views that read them back are in test_faults_views.py."""
 
 from __future__ import annotations
 
-import argparse
 import calendar
 import contextlib
 import errno
@@ -15,7 +14,6 @@ import re
 import shutil
 import stat
 import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -25,11 +23,7 @@ import numpy as np
 import pytest
 
 from gpsguard import faultlog
-from gpsguard.artifacts import bundled_path
-from gpsguard.commands import faults
-from gpsguard.config import load_config, load_dbc
-from gpsguard.core.geo import LocalFrame
-from gpsguard.faultlog import FaultLog, FreezeFrame, can_mapping, new_event_id, read_log
+from gpsguard.faultlog import FaultLog, FreezeFrame, new_event_id, read_log
 
 HOSTILE = 'quote " backslash \\ newline \n cr \r nul \x00 esc \x1b[2J del \x7f ls \u2028 ' \
           '} {"kind": "onset", "event_id": "forged"}'
@@ -368,226 +362,11 @@ def test_a_failed_freeze_frame_write_is_counted_not_raised(tmp_path: Path) -> No
     assert not ff.healthy and ff.lost == 1
 
 
-# --- gpsguard faults -----------------------------------------------------------------------
-
-ORIGIN = (48.137, 11.575)
-SPEED_MPS, YAW_DPS, COURSE0_DEG = 10.0, 5.0, 30.0
-TOD0 = 8 * 3600.0  # 08:00:00 UTC at t = 1000 s on the daemon's clock
-
-
-def truth_en(t: float) -> tuple[float, float]:
-    """A constant left turn from the origin: east/north (m) after t seconds."""
-    r = math.radians(YAW_DPS)
-    psi0 = math.radians(90 - COURSE0_DEG)
-    psi = psi0 + r * t
-    return (SPEED_MPS / r * (math.sin(psi) - math.sin(psi0)),
-            -SPEED_MPS / r * (math.cos(psi) - math.cos(psi0)))
-
-
-def rmc(tod: float, lat: float, lon: float, course: float) -> str:
-    h, rem = divmod(tod, 3600)
-    m, s = divmod(rem, 60)
-    body = (f"GPRMC,{int(h):02d}{int(m):02d}{s:05.2f},A,"
-            f"{int(lat):02d}{(lat % 1) * 60:08.5f},N,{int(lon):03d}{(lon % 1) * 60:08.5f},E,"
-            f"{SPEED_MPS / 0.514444:.2f},{course % 360:.2f},131226,,,A")
-    checksum = 0
-    for ch in body:
-        checksum ^= ord(ch)
-    return f"${body}*{checksum:02X}\r\n"
-
-
-def write_event_log(folder: Path) -> str:
-    """A 20 s drive, an onset at t = 1010 s with samples and a clear, a second open event."""
-    config = load_config(_config_file(folder))
-    db = load_dbc(config)
-    frame_lookup = LocalFrame(*ORIGIN)
-    log = FaultLog(folder, 1_000_000, 2)
-    ff = FreezeFrame(folder, freeze_frame_s=5.0)
-    event_id = new_event_id(calendar.timegm((2026, 12, 13, 8, 0, 10)))
-    onset_fix = {}
-    for k in range(2001):  # CAN at 100 Hz
-        t = 1000 + k / 100
-        speed = db.get_message_by_name(config.can.speed.message)
-        yaw = db.get_message_by_name(config.can.yaw_rate.message)
-        ff.add_can(can.Message(arbitration_id=speed.frame_id, is_extended_id=False, channel="can0",
-                               data=speed.encode({"SPEED": SPEED_MPS * 3.6})), t)
-        ff.add_can(can.Message(arbitration_id=yaw.frame_id, is_extended_id=False, channel="can0",
-                               data=yaw.encode({"YAW_RATE": YAW_DPS})), t)
-        if k % 10 == 0:  # GPS at 10 Hz
-            east, north = truth_en(k / 100)
-            lat, lon = frame_lookup.to_lat_lon(east, north)
-            course = COURSE0_DEG - YAW_DPS * k / 100
-            ff.add_nmea(rmc(TOD0 + k / 100, float(lat), float(lon), course), t)
-            if k == 1000:
-                onset_fix = {"utc_time_s": TOD0 + 10.0, "lat_deg": float(lat), "lon_deg": float(lon),
-                             "speed_mps": SPEED_MPS, "valid": True}
-                paths = ff.trigger(event_id, t)
-                log.write({"kind": "onset", "event_id": event_id, "monotonic_s": t,
-                           "time_utc": "2026-12-13T08:00:10.000Z", "attack_type": "turn_by_turn",
-                           "score": 3.5, "displacement_error_m": 0.8, "speed_error_mps": 0.1,
-                           "epsilon_m": 0.12, "thresholds": {"displacement_m": 0.23, "speed_mps": 2.6},
-                           "gps_fix": onset_fix, "can": can_mapping(config.can),
-                           "freeze_frame": paths})
-            if 1000 < k <= 1250:
-                log.write({"kind": "sample", "event_id": event_id, "monotonic_s": t,
-                           "displacement_error_m": 0.8 + k / 1000, "threshold_m": 0.23,
-                           "epsilon_m": 0.12, "score": 4.0 + (k - 1000) / 100})
-        ff.poll(t)
-    log.write({"kind": "clear", "event_id": event_id, "monotonic_s": 1012.5, "duration_s": 2.5,
-               "max_score": 6.5, "cleared_because": "GPS agreed again for 3 epochs"})
-    log.write({"kind": "onset", "event_id": "20261213T090000Z-0000", "monotonic_s": 4600.0,
-               "time_utc": "2026-12-13T09:00:00.000Z", "attack_type": "small_bias", "score": 1.2})
-    return event_id
-
-
-def _config_file(folder: Path) -> Path:
-    path = folder / "gpsguard.toml"
-    path.write_text('[can]\ninterface = "virtual"\nchannel = "can0"\n')
-    return path
-
-
-def run_faults(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="gpsguard faults")
-    faults.add_arguments(parser)
-    return faults.run(parser.parse_args(argv))
-
-
-def test_faults_list(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    event_id = write_event_log(tmp_path)
-    assert run_faults(["list", "--dir", str(tmp_path)]) == 0
-    out = capsys.readouterr().out.splitlines()
-    assert out[0].split() == ["EVENT", "ID", "TIME", "(UTC)", "TYPE", "MAX", "SCORE", "DURATION"]
-    assert out[1].split() == [event_id, "2026-12-13T08:00:10.000Z", "turn_by_turn", "6.50", "2.5", "s"]
-    assert out[2].split() == ["20261213T090000Z-0000", "2026-12-13T09:00:00.000Z", "small_bias",
-                              "1.20", "open"]
-
-
-def test_faults_list_after_a_power_cut_skips_the_torn_last_line_and_says_so(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    event_id = write_event_log(tmp_path)
-    whole = read_log(tmp_path).records
-    with open(tmp_path / "faults.jsonl", "ab") as fh:  # a write the power cut tore
-        fh.write(b'{"event_id": "20261213T090001Z-0000", "kind": "sam')
-    assert run_faults(["list", "--dir", str(tmp_path)]) == 0
-    captured = capsys.readouterr()
-    assert captured.err.strip() == f"gpsguard faults: skipped 1 unreadable line(s) in {tmp_path}"
-    assert event_id in captured.out and "small_bias" in captured.out
-    assert read_log(tmp_path).records == whole  # every complete record before it
-
-
-def test_faults_show(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    event_id = write_event_log(tmp_path)
-    assert run_faults(["show", event_id[:18], "--dir", str(tmp_path)]) == 0
-    out = capsys.readouterr().out
-    assert f"event {event_id}" in out
-    assert '"attack_type": "turn_by_turn"' in out and '"cleared_because": "GPS agreed' in out
-    assert "samples: 25" in out
-    size = (tmp_path / "freeze" / f"{event_id}.log").stat().st_size
-    assert f"freeze/{event_id}.log  {size} bytes" in out
-    assert f"freeze/{event_id}.nmea" in out
-
-
-def test_faults_list_on_a_missing_folder_is_an_error(tmp_path: Path,
-                                                     capsys: pytest.CaptureFixture[str]) -> None:
-    assert run_faults(["list", "--dir", str(tmp_path / "absent")]) == 1
-    assert "no such folder" in capsys.readouterr().err
-    assert run_faults(["list", "--dir", str(tmp_path)]) == 0
-    assert capsys.readouterr().out.startswith("no fault events in")
-
-
-def test_faults_show_unknown_event(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    write_event_log(tmp_path)
-    assert run_faults(["show", "1999", "--dir", str(tmp_path)]) == 1
-    assert "no event '1999'" in capsys.readouterr().err
-    assert run_faults(["show", "2026", "--dir", str(tmp_path)]) == 1
-    assert "ambiguous" in capsys.readouterr().err
-
-
-def test_dead_reckoning_of_the_freeze_frame_follows_the_gps_track(tmp_path: Path) -> None:
-    event_id = write_event_log(tmp_path)
-    event = faultlog.group_events(read_log(tmp_path).records)[event_id]
-    track = faults._track(event, tmp_path, None)
-    gps_e, gps_n = track["gps"]
-    dr_e, dr_n = track["dr"]
-    assert len(gps_e) == 101  # 5 s either side at 10 Hz
-    assert (dr_e[0], dr_n[0]) == (0.0, 0.0)
-    assert math.hypot(dr_e[-1] - gps_e[-1], dr_n[-1] - gps_n[-1]) < 0.5
-    assert math.hypot(gps_e[-1], gps_n[-1]) > 90  # ~100 m of arc really driven
-    onset_e, onset_n = track["onset_en"]
-    assert math.hypot(onset_e - gps_e[50], onset_n - gps_n[50]) < 0.05
-
-
-def test_dead_reckon_straight_and_full_circle() -> None:
-    t = np.arange(0, 10.001, 0.01)
-    east, north = faults.dead_reckon(t, np.full(t.size, 5.0), np.zeros(t.size), math.pi / 2)
-    assert east[-1] == pytest.approx(0.0, abs=1e-9) and north[-1] == pytest.approx(50.0)
-    rate = 2 * math.pi / 10.0
-    east, north = faults.dead_reckon(t, np.full(t.size, 5.0), np.full(t.size, rate), 0.0)
-    assert math.hypot(east[-1], north[-1]) < 0.2  # back at the start after one circle
-    assert north.max() == pytest.approx(2 * 5.0 / rate, rel=0.01)  # turned left (north of east)
-
-
-def test_faults_plot_writes_a_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    event_id = write_event_log(tmp_path)
-    out = tmp_path / "plot.png"
-    assert run_faults(["plot", event_id, "--dir", str(tmp_path), "--out", str(out)]) == 0
-    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
-    assert capsys.readouterr().out.strip() == str(out)
-
-
-def test_faults_plot_without_samples_or_dbc(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    event_id = write_event_log(tmp_path)
-    records = [r for r in read_log(tmp_path).records if r["kind"] != "sample"]
-    for record in records:
-        if record["kind"] == "onset" and "can" in record:
-            record["can"]["dbc"] = {"path": str(tmp_path / "moved.dbc"), "sha256": "0"}
-    for p in faultlog.log_files(tmp_path):
-        p.unlink()
-    log = FaultLog(tmp_path, 1_000_000, 2)
-    for record in records:
-        log.write(record)
-    out = tmp_path / "plot.png"
-    assert run_faults(["plot", event_id, "--dir", str(tmp_path), "--out", str(out)]) == 1
-    assert "pass --dbc" in capsys.readouterr().err
-    assert run_faults(["plot", event_id, "--dir", str(tmp_path), "--out", str(out),
-                       "--dbc", str(bundled_path("gpsguard.dbc"))]) == 0
-    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-
-
-def test_the_runtime_modules_do_not_import_matplotlib() -> None:
-    code = ("import sys, gpsguard.config, gpsguard.faultlog, gpsguard.commands.faults; "
-            "sys.exit('matplotlib' in sys.modules)")
-    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
-
-
 def test_records_have_the_documented_fields() -> None:
     docs = (Path(__file__).resolve().parent.parent / "docs" / "fault-log.md").read_text()
     for name in ("event_id", "kind", "time_utc", "monotonic_s", "attack_type", "displacement_error_m",
                  "speed_error_mps", "epsilon_m", "score", "thresholds", "gps_fix", "model_identity",
                  "calibration", "can", "freeze_frame", "cleared_because", "duration_s",
-                 "max_score", "threshold_m", "records_lost_before"):
+                 "max_score", "threshold_m", "records_lost_before", "adaptive_mu_m", "anomalous",
+                 "latched", "consistency_score", "consistency_residual_m"):
         assert f"`{name}`" in docs, name
-
-
-
-def test_parse_fixes_takes_valid_rmc_and_gga_once_per_epoch() -> None:
-    good = rmc(TOD0, 48.5, 11.25, 90.0)
-    gga_same = "$GPGGA,080000.00,4830.00000,N,01115.00000,E,1,08,0.9,500.0,M,47.0,M,,*"
-    gga_next = "$GPGGA,080001.00,4830.00600,N,01115.00000,E,1,08,0.9,500.0,M,47.0,M,,*"
-    no_fix = rmc(TOD0 + 2, 1.0, 1.0, 0.0).replace(",A,", ",V,", 1)
-    lines = [good, _checksummed(gga_same), _checksummed(gga_next), no_fix,
-             good.replace("4830", "4831"),  # checksum no longer matches
-             "$GPRMC,garbage", "not nmea at all", _checksummed(gga_next.replace(",1,08", ",0,08"))]
-    fixes = faults.parse_fixes(lines)
-    assert list(fixes.tod_s) == [TOD0, TOD0 + 1]
-    assert list(fixes.lat_deg) == pytest.approx([48.5, 48.5001])
-    assert list(fixes.lon_deg) == pytest.approx([11.25, 11.25])
-    assert fixes.course_deg[0] == 90.0 and math.isnan(fixes.course_deg[1])  # GGA has no course
-
-
-def _checksummed(sentence: str) -> str:
-    body = sentence[1:-1]
-    checksum = 0
-    for ch in body:
-        checksum ^= ord(ch)
-    return f"${body}*{checksum:02X}"

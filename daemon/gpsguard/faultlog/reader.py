@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gpsguard.faultlog.freeze import FREEZE_DIR
 from gpsguard.faultlog.writer import LOG_NAME
 
 
@@ -78,3 +79,13 @@ def group_events(records: list[dict[str, Any]]) -> dict[str, Event]:
         elif kind == "sample":
             event.samples.append(record)
     return events
+
+
+def freeze_files(event: Event, directory: Path) -> list[Path]:
+    """The event's freeze-frame files as its onset names them (else ``freeze/<id>.*``);
+    a listed file may be missing."""
+    named = (event.onset or {}).get("freeze_frame")
+    if isinstance(named, dict) and named:
+        return [Path(directory) / value for _, value in sorted(named.items())
+                if isinstance(value, str)]
+    return sorted((Path(directory) / FREEZE_DIR).glob(f"{event.event_id}.*"))

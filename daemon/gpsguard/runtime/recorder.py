@@ -66,7 +66,12 @@ class FaultRecorder:
         self.log.write({"kind": "sample", "event_id": event.event_id, "monotonic_s": verdict.t_s,
                         "displacement_error_m": verdict.displacement_error_m,
                         "threshold_m": cal.displacement_threshold_m,
-                        "epsilon_m": verdict.epsilon_m, "score": verdict.score})
+                        "epsilon_m": verdict.epsilon_m,
+                        "adaptive_mu_m": self.monitor.detector.dbscan.mu,
+                        "score": verdict.score, "anomalous": verdict.anomalous,
+                        "latched": verdict.latched is not AttackType.NONE,
+                        "consistency_score": verdict.consistency_score,
+                        "consistency_residual_m": verdict.consistency_residual_m})
 
     def poll(self, now_s: float) -> None:
         self.freeze.poll(now_s)
