@@ -1,7 +1,7 @@
 """``gpsguard faults``: what an engineer reads back from a fault log. ``list`` and ``show``
 as text and as JSON, ``plot`` as a figure (its axes and traces, not its pixels), and bad
 input (damaged lines and values, an open event, a missing freeze frame) said, never a
-traceback."""
+traceback; and evaluate's ROC plot, the other figure an engineer reads."""
 
 from __future__ import annotations
 
@@ -504,3 +504,28 @@ def test_sample_records_carry_the_scores_and_the_alarm_state(tmp_path: Path) -> 
     assert sample["anomalous"] is False and sample["latched"] is True
     assert (sample["consistency_score"], sample["consistency_residual_m"]) == (1.7, 4.2)
     assert sample["adaptive_mu_m"] == monitor.detector.dbscan.mu
+
+
+# --- evaluate's ROC plot ------------------------------------------------------------------
+
+
+def test_the_roc_plot_is_a_grid_of_titled_panels_with_one_legend_for_every_row() -> None:
+    from gpsguard_tools.plots import roc_figure, roc_points
+
+    rng = np.random.default_rng(0)
+    attacks = ["turn-by-turn", "stop", "overshoot", "small-bias", "small-bias-scaled", "slow-drift",
+               "stealthy-drift"]
+    rows = ["paper", "static-only", "gpsguard", "gpsguard-epoch", "chi2-gate", "dead-reckoning"]
+    curves = {row: {a: roc_points(rng.random(200) < 0.5, rng.normal(size=200)) for a in attacks}
+              for row in rows}
+    fig = roc_figure(curves, "ROC per attack — test")
+    visible = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(fig.axes) == 9 and len(visible) == 7  # 3 × 3, two panels left empty
+    assert [ax.get_title() for ax in visible] == sorted(attacks)
+    assert all(ax.get_xscale() == "symlog" for ax in visible)
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["chance", *rows]
+    styles = {(line.get_color(), line.get_linestyle()) for line in visible[0].get_lines()[1:]}
+    assert len(styles) == len(rows)  # coinciding rows stay apart
+    labelled = [ax for ax in visible if ax.get_xlabel()]
+    assert [ax.get_title() for ax in labelled] == ["stealthy-drift", "stop", "turn-by-turn"]
+    assert fig.get_suptitle() == "ROC per attack — test"
