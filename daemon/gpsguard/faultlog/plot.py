@@ -101,7 +101,7 @@ def _draw_track(ax: Any, track: Track | str) -> None:
         ax.plot(*track.onset_en, "*", ms=14, color="tab:red", label="onset fix", zorder=3)
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), ncols=2, fontsize="small")
 
 
 def _mark_onset_and_clear(ax: Any, series: Series) -> None:
