@@ -17,7 +17,7 @@ from typing import Any
 import can
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from gpsguard.artifacts import bundled_path
@@ -459,7 +459,7 @@ def test_damaged_values_are_shown_as_missing(tmp_path: Path, capsys: pytest.Capt
     assert run_faults(["plot", "E1", "--dir", str(tmp_path), "--out", str(tmp_path / "e1.png")]) == 0
 
 
-json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False)
+json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats()
                            | st.text(max_size=8), lambda inner: st.lists(inner, max_size=3)
                            | st.dictionaries(st.text(max_size=8), inner, max_size=3), max_leaves=6)
 field_names = st.sampled_from(["monotonic_s", "time_utc", "attack_type", "score", "max_score",
@@ -475,14 +475,17 @@ records = st.lists(st.fixed_dictionaries(
 @settings(max_examples=300, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(records)
+@example([{"event_id": "E", "kind": "onset", "fields": {"score": math.nan, "monotonic_s": math.inf}},
+          {"event_id": "E", "kind": "clear", "fields": {"max_score": math.inf}}])
 def test_any_json_values_in_the_records_give_a_summary_never_an_exception(
         tmp_path: Path, drawn: list[dict[str, Any]]) -> None:
+    # json.loads reads NaN and Infinity too, so a damaged log can hold them
     flat = [{"event_id": r["event_id"], "kind": r["kind"], **r.get("fields", {})} for r in drawn]
     for event in group_events(flat).values():
         summary = summarize(event, tmp_path)
         json.dumps(summary, allow_nan=False)  # strict JSON: no NaN leaks into --json
         faults.format_summary(summary)
-        faults.format_table([event])
+        faults.format_table([event], tmp_path)
 
 
 # --- what the daemon writes for the plot -------------------------------------------------------

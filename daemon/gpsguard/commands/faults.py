@@ -53,8 +53,8 @@ def run(args: argparse.Namespace) -> int:
                   file=sys.stderr)
         events = group_events(contents.records)
         if args.faults_action == "list":
-            return _emit(args, [list_entry(e) for e in events.values()],
-                         format_table(events.values()) if events
+            return _emit(args, [list_entry(e, args.dir) for e in events.values()],
+                         format_table(events.values(), args.dir) if events
                          else f"no fault events in {args.dir}")
         event = find_event(events, args.event_id)
         if args.faults_action == "show":
@@ -103,17 +103,17 @@ def find_event(events: dict[str, Event], wanted: str) -> Event:
     return events[matches[0]]
 
 
-def list_entry(event: Event) -> dict[str, Any]:
+def list_entry(event: Event, directory: Path) -> dict[str, Any]:
     """One event of ``faults list --json``."""
-    summary = summarize(event, Path("."))
+    summary = summarize(event, directory)
     return {k: summary[k] for k in ("event_id", "onset_utc", "attack_type", "max_score",
                                     "duration_s", "open")}
 
 
-def format_table(events: Iterable[Event]) -> str:
+def format_table(events: Iterable[Event], directory: Path) -> str:
     rows = [("EVENT ID", "TIME (UTC)", "TYPE", "MAX SCORE", "DURATION")]
     for e in events:
-        entry = list_entry(e)
+        entry = list_entry(e, directory)
         score, duration = entry["max_score"], entry["duration_s"]
         rows.append((e.event_id, entry["onset_utc"] or "?", entry["attack_type"] or "?",
                      "?" if score is None else f"{score:.2f}",

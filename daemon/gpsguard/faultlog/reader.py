@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -59,7 +60,8 @@ class Event:
     def max_score(self) -> float | None:
         scores = [r.get("score") for r in [self.onset, *self.samples] if r]
         scores.append(self.clear.get("max_score") if self.clear else None)
-        values = [float(s) for s in scores if isinstance(s, int | float) and not isinstance(s, bool)]
+        values = [float(s) for s in scores
+                  if isinstance(s, int | float) and not isinstance(s, bool) and math.isfinite(s)]
         return max(values) if values else None
 
 
