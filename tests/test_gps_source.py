@@ -1,12 +1,14 @@
 """The GPS source layer: backoff, one log line per outage, link changes, and the reader's reset.
 
-The sources here are scripted (no device); tests/test_gps_faults.py unplugs a real pty under a
-running daemon and tests/test_gpsd.py runs against a real gpsd.
+The sources here are scripted (no device) or a loopback TCP server speaking gpsd's protocol;
+tests/test_gps_faults.py unplugs a real pty under a running daemon and tests/test_gpsd.py runs
+against a real gpsd.
 """
 
 from __future__ import annotations
 
 import logging
+import socket
 import threading
 from collections.abc import Iterator
 from datetime import UTC, datetime
@@ -15,25 +17,41 @@ import pytest
 
 from gpsguard.frames import DaemonState
 from gpsguard.nmea import NmeaReader, format_gga, format_rmc
-from gpsguard.runtime.clock import ScaledClock
+from gpsguard.runtime.clock import ScaledClock, SystemClock
 from gpsguard.runtime.events import StateTracker
-from gpsguard.runtime.gps_source import GPS_BACKOFF, GpsdLines, GpsLink, GpsSource
+from gpsguard.runtime.gps_source import (
+    GPS_BACKOFF,
+    GPSD_READ_TIMEOUT_S,
+    GpsdLines,
+    GpsdLink,
+    GpsLink,
+    GpsSource,
+)
 
 RATE = 200.0
 """The scripted sources run on a clock 200x faster than real time: 10 s of backoff is 50 ms."""
 
 
 class ScriptedLink:
-    """Delivers ``chunks`` one per read, then fails as an unplugged device does."""
+    """Delivers ``chunks`` one per read, then fails as an unplugged device does — or, if
+    ``then_silent``, stays open and returns nothing, each read after the read timeout."""
 
-    def __init__(self, chunks: list[bytes]) -> None:
+    def __init__(self, chunks: list[bytes], then_silent: bool = False,
+                 clock: ScaledClock | None = None) -> None:
         self.chunks = list(chunks)
+        self.then_silent = then_silent
+        self.rate = clock.rate if clock is not None else 1.0
         self.closed = False
+        self.empty_reads = 0
 
     def read(self) -> bytes:
-        if not self.chunks:
+        if self.chunks:
+            return self.chunks.pop(0)
+        if not self.then_silent:
             raise OSError(5, "Input/output error")
-        return self.chunks.pop(0)
+        self.empty_reads += 1
+        threading.Event().wait(GPSD_READ_TIMEOUT_S / self.rate)  # the socket's read timeout
+        return b""
 
     def close(self) -> None:
         self.closed = True
@@ -42,9 +60,11 @@ class ScriptedLink:
 class Device:
     """What each open attempt finds: None (no device: ENOENT) or a link with its chunks."""
 
-    def __init__(self, script: list[list[bytes] | None], clock: ScaledClock) -> None:
+    def __init__(self, script: list[list[bytes] | None], clock: ScaledClock,
+                 then_silent: bool = False) -> None:
         self.script: Iterator[list[bytes] | None] = iter(script)
         self.clock = clock
+        self.then_silent = then_silent
         self.opened_at: list[float] = []
         self.links: list[ScriptedLink] = []
 
@@ -53,15 +73,16 @@ class Device:
         step = next(self.script, None)
         if step is None:
             raise FileNotFoundError(2, "No such file or directory", "/dev/gps0")
-        link = ScriptedLink(step)
+        link = ScriptedLink(step, self.then_silent, self.clock)
         self.links.append(link)
         return link
 
 
 def run_source(device: Device, clock: ScaledClock, stop_after_bytes: bytes,
-               timeout_s: float = 20.0) -> tuple[GpsSource, list[bytes], list[bool]]:
+               timeout_s: float = 20.0, silent_after_s: float | None = None,
+               name: str = "/dev/gps0") -> tuple[GpsSource, list[bytes], list[bool]]:
     """Run a source on ``device`` until ``stop_after_bytes`` arrived (or a real-time timeout)."""
-    source = GpsSource("/dev/gps0", device.open, clock)
+    source = GpsSource(name, device.open, clock, silent_after_s=silent_after_s)
     stop = threading.Event()
     data: list[bytes] = []
     changes: list[bool] = []
@@ -133,6 +154,111 @@ def test_stop_ends_the_source_while_it_waits_for_the_device() -> None:
     stop.set()
     thread.join(2.0)
     assert not thread.is_alive()
+
+
+GPSD = "gpsd://127.0.0.1:2947"
+
+
+def test_a_link_silent_for_the_limit_is_reopened_with_backoff_and_logged_once(
+        caplog: pytest.LogCaptureFixture) -> None:
+    clock = ScaledClock(0.0, RATE)
+    device = Device([[b"a"], [], [], [b"end"]], clock, then_silent=True)
+    with caplog.at_level(logging.DEBUG, logger="gpsguard"):
+        source, data, changes = run_source(device, clock, b"end", silent_after_s=4.5, name=GPSD)
+    assert data == [b"a", b"end"]
+    assert changes == [True, False, True, False, True, False, True]
+    assert all(link.closed for link in device.links)
+    stats = source.stats
+    assert (stats.silences, stats.outages, stats.reconnects) == (3, 1, 1)
+    errors = [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR]
+    assert len(errors) == 1 and errors[0].startswith(f"GPS {GPSD} lost: nothing received for 4."), \
+        errors
+    assert errors[0].endswith("s; reconnecting")
+    # each silent link was held for the limit, then the backoff: 0.5 s after the link that
+    # delivered, then 1 and 2 s after the links that never did
+    gaps = [b - a for a, b in zip(device.opened_at, device.opened_at[1:], strict=False)]
+    for gap, delay in zip(gaps, (0.5, 1.0, 2.0), strict=True):
+        assert gap >= (4.5 + delay) * 0.999
+    assert stats.last_outage_s is not None and stats.last_outage_s >= (4.5 + 1.0 + 2.0) * 0.999
+
+
+def test_without_a_limit_a_silent_link_is_kept_open() -> None:
+    clock = ScaledClock(0.0, RATE)
+    link = ScriptedLink([b"a"], then_silent=True, clock=clock)
+    source = GpsSource("/dev/gps0", lambda: link, clock)
+    stop = threading.Event()
+    changes: list[bool] = []
+    thread = threading.Thread(target=source.run, args=(stop, lambda _: None, changes.append))
+    thread.start()
+    try:
+        while link.empty_reads < 1000 and thread.is_alive():  # 50 s of daemon time, silent
+            threading.Event().wait(0.01)
+    finally:
+        stop.set()
+        thread.join(5.0)
+    assert changes == [True]  # never reported down: closed only by the stop
+    assert source.stats.silences == 0 and source.stats.outages == 0
+
+
+class FakeGpsd:
+    """A loopback TCP server speaking gpsd's protocol: per connection, after the client's
+    WATCH it sends gpsd's VERSION and WATCH replies, then the connection's script of NMEA
+    and, once that is sent, nothing more — the connection stays open until the client
+    closes it."""
+
+    def __init__(self, scripts: list[bytes]) -> None:
+        self.scripts = list(scripts)
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = int(self.server.getsockname()[1])
+        self.watches: list[bytes] = []
+        self.closed_by_client = 0
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        while self.scripts:
+            conn, _ = self.server.accept()
+            with conn:
+                self.watches.append(conn.recv(4096))
+                conn.sendall(b'{"class":"VERSION","release":"3.25","proto_major":3}\r\n'
+                             b'{"class":"WATCH","enable":true,"nmea":true}\r\n'
+                             + self.scripts.pop(0))
+                while conn.recv(4096):  # silent, until the client hangs up
+                    pass
+                self.closed_by_client += 1
+
+    def close(self) -> None:
+        self.server.close()
+
+
+def test_a_gpsd_connection_that_stays_up_but_sends_no_nmea_is_reconnected() -> None:
+    gpsd = FakeGpsd([_epoch(0) + _epoch(1), _epoch(2)])
+    clock = SystemClock()
+    source = GpsSource("gpsd", lambda: GpsdLink("127.0.0.1", gpsd.port), clock,
+                       silent_after_s=0.5)
+    stop = threading.Event()
+    reader = NmeaReader()
+    changes: list[bool] = []
+    got_second = threading.Event()
+
+    def on_data(data: bytes) -> None:
+        reader.feed(data, clock.monotonic())
+        if b"120002" in data:
+            got_second.set()
+
+    thread = threading.Thread(target=source.run, args=(stop, on_data, changes.append))
+    thread.start()
+    try:
+        assert got_second.wait(30.0), (changes, source.stats)
+    finally:
+        stop.set()
+        thread.join(5.0)
+        gpsd.close()
+    assert changes == [True, False, True]
+    assert gpsd.closed_by_client >= 1  # the silent connection was ours to close
+    assert all(w.startswith(b"?WATCH=") for w in gpsd.watches) and len(gpsd.watches) == 2
+    assert (source.stats.silences, source.stats.reconnects) == (1, 1)
+    assert reader.stats.bad_sentences == 0 and reader.stats.garbage_bytes == 0
 
 
 def _epoch(second: int) -> bytes:

@@ -3,7 +3,8 @@
 Each test starts gpsfake on a free loopback port: gpsfake starts its own gpsd (``-P PORT``;
 gpsd listens on loopback only unless given -G) and plays tests/data/nmea/ublox_10hz.nmea to it
 through a pty, looping, paced like a receiver (``-S``). gpsguard connects as a plain TCP
-client with the raw NMEA watch.
+client with the raw NMEA watch. Stopping gpsfake's process (SIGSTOP) silences the device
+while gpsd and its connections stay up: a gpsd that has nothing to send.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from gpsguard.frames import FrameCodec
 from gpsguard.nmea import NmeaReader
 from gpsguard.runtime.assemble import build_daemon, gps_source
 from gpsguard.runtime.clock import SystemClock
+from gpsguard.runtime.gps_source import GPSD_SILENT_PERIODS
 
 LOG = Path(__file__).parent / "data" / "nmea" / "ublox_10hz.nmea"
 WAIT_S = 60.0
@@ -100,8 +102,16 @@ class Gpsfake:
         return (f"gpsfake exit status {status}; gpsd said {reply!r}; "
                 f"gpsfake log ends {log!r}")
 
+    def pause(self) -> None:
+        """Stop feeding gpsd (gpsfake itself, not its gpsd): the device goes quiet."""
+        os.kill(self.proc.pid, signal.SIGSTOP)
+
+    def resume(self) -> None:
+        os.kill(self.proc.pid, signal.SIGCONT)
+
     def stop(self) -> None:
         if self.proc.poll() is None:
+            os.kill(self.proc.pid, signal.SIGCONT)  # a paused gpsfake cannot take its SIGTERM
             os.killpg(self.proc.pid, signal.SIGTERM)
             try:
                 self.proc.wait(10.0)
@@ -159,10 +169,17 @@ class Received:
             if kind == "data":
                 self.epochs += [e.utc_time_s for e in self.reader.feed(item, time.monotonic())]
 
-    def wait_epochs(self, count: int) -> None:
+    def wait_epochs(self, count: int, links: list[bool] | None = None) -> None:
+        """Feed data until ``count`` more epochs; link changes are collected into ``links``
+        (if given) or fail the test."""
         target = len(self.epochs) + count
         while len(self.epochs) < target:
             kind, item = self.items.get(timeout=WAIT_S)
+            if kind == "link" and links is not None:
+                if not item:
+                    self.epochs += [e.utc_time_s for e in self.reader.link_lost()]
+                links.append(item)
+                continue
             assert kind == "data", (kind, item)
             self.epochs += [e.utc_time_s for e in self.reader.feed(item, time.monotonic())]
 
@@ -209,6 +226,44 @@ def test_nmea_from_gpsd_arrives_whole_and_gpsd_going_away_is_reconnected(
     assert got.reader.stats.bad_sentences == 0
     assert got.reader.stats.garbage_bytes == 0
     assert got.reader.stats.sentences["GGA"] >= 40
+
+
+@pytest.mark.slow
+def test_a_gpsd_that_stays_connected_but_sends_no_nmea_is_reconnected(
+        tmp_path: Path, gpsfakes: list[Gpsfake]) -> None:
+    port = free_port()
+    config = load_config(config_for(tmp_path, port))
+    source = gps_source(config, SystemClock())
+    silent_after_s = config.gps.stale_after_s * GPSD_SILENT_PERIODS
+    assert source.silent_after_s == silent_after_s
+    gpsfakes.append(Gpsfake(port, tmp_path / "gpsfake.log"))
+    gpsfakes[0].wait_listening()
+    gpsfakes[0].wait_device()
+    got = Received()
+    stop = threading.Event()
+    thread = threading.Thread(target=source.run, daemon=True, args=(
+        stop, lambda data: got.items.put(("data", data)), lambda up: got.items.put(("link", up))))
+    thread.start()
+    try:
+        got.wait_link(True)
+        got.wait_epochs(10)
+        gpsfakes[0].pause()
+        paused_at = time.monotonic()
+        lost_at = got.wait_link(False)
+        gpsfakes[0].resume()
+        links: list[bool] = []
+        got.wait_epochs(10, links)
+    finally:
+        stop.set()
+        thread.join(5.0)
+    print(f"silent for {lost_at - paused_at:.2f} s before the reconnect (limit {silent_after_s} s); "
+          f"link changes after: {links}; outage {source.stats.last_outage_s:.2f} s")
+    assert not thread.is_alive()
+    assert gpsfakes[0].proc.poll() is None  # gpsd never went away: only its NMEA did
+    assert lost_at - paused_at >= silent_after_s - 0.5  # what was in flight when paused may trail
+    assert links and links[-1] is True
+    assert source.stats.silences >= 1 and (source.stats.outages, source.stats.reconnects) == (1, 1)
+    assert set(got.epochs) <= log_epoch_times()
 
 
 @pytest.mark.slow

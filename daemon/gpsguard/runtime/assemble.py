@@ -23,7 +23,7 @@ from gpsguard.faultlog import file_identity, new_event_id
 from gpsguard.frames import FrameCodec
 from gpsguard.runtime.can_input import CanDecoder, SignalSpec
 from gpsguard.runtime.clock import Clock
-from gpsguard.runtime.gps_source import GpsdLink, GpsLink, GpsSource, SerialLink
+from gpsguard.runtime.gps_source import GPSD_SILENT_PERIODS, GpsdLink, GpsLink, GpsSource, SerialLink
 from gpsguard.runtime.notify import SystemdNotifier
 from gpsguard.runtime.pipeline import LivePipeline
 from gpsguard.runtime.recorder import FaultRecorder
@@ -66,8 +66,9 @@ def gps_source(config: Config, clock: Clock) -> GpsSource:
     opener: Callable[[], GpsLink]
     if gps.gpsd is not None:
         opener = partial(GpsdLink, gps.gpsd.host, gps.gpsd.port)
-    else:
-        opener = partial(SerialLink, gps.port, gps.baud)
+        return GpsSource(gps.source_name, opener, clock,
+                         silent_after_s=gps.stale_after_s * GPSD_SILENT_PERIODS)
+    opener = partial(SerialLink, gps.port, gps.baud)
     return GpsSource(gps.source_name, opener, clock)
 
 

@@ -6,6 +6,12 @@ comes back, so the NMEA reader can drop a cut sentence and the pipeline can trea
 as a GPS outage. A link (``SerialLink``, ``GpsdLink``) does only its own I/O: it opens in
 its constructor, ``read`` returns what arrived (``b""`` after a short timeout) and raises
 ``OSError`` once the device or the connection is gone.
+
+A source given ``silent_after_s`` also counts a link that stays open but delivers nothing
+for that long as lost. gpsd needs it: its TCP connection stays up while gpsd itself has
+lost the device, or hangs, or the watch went missing; a fresh connection asks again. A
+serial port is not given it — a receiver there sends sentences even without a fix, so a
+silent port is a quiet receiver, and reopening the port would not make it talk.
 """
 
 from __future__ import annotations
@@ -29,6 +35,11 @@ GPSD_WATCH = b'?WATCH={"enable":true,"nmea":true};\n'
 """gpsd's raw NMEA watch: the device's sentences as received, plus gpsd's JSON replies."""
 GPSD_MAX_LINE_BYTES = 65_536
 """A gpsd line longer than this is not NMEA nor a reply we expect; it is dropped."""
+GPSD_SILENT_PERIODS = 3.0
+"""A gpsd link silent for this many ``gps.stale_after_s`` is closed and reopened. One period
+already shows the GPS as unavailable; a reconnect costs more than that (gpsd reactivates
+and probes the device for a new watch, which takes seconds), so waiting a few periods
+keeps a slow gpsd from being reconnected in a loop, and still recovers within seconds."""
 
 
 class GpsLink(Protocol):
@@ -49,86 +60,117 @@ GPS_BACKOFF = Backoff(first_s=0.5, max_s=10.0)
 class SourceStats:
     connects: int = 0
     reconnects: int = 0
-    """Connections made after a lost or missing link (the first connection is not one)."""
+    """Links that delivered after a lost, silent or missing one (the first link is not one)."""
     outages: int = 0
-    """Times an open link was lost."""
+    """Times a link that had delivered was lost or fell silent."""
+    silences: int = 0
+    """Links closed because they delivered nothing for ``silent_after_s``."""
     failed_opens: int = 0
     last_outage_s: float | None = None
-    """Daemon-clock seconds from losing the link (or starting without it) to reconnecting."""
+    """Daemon-clock seconds from losing the link (or starting without it) to bytes again."""
     outage_s: list[float] = field(default_factory=list)
     """Every completed outage, in order (kept short: the last 100)."""
 
 
 class GpsSource:
-    """Opens a GPS link with ``opener``, reads it, and reopens it after a loss, with backoff."""
+    """Opens a GPS link with ``opener``, reads it, and reopens it after a loss, with backoff.
+
+    ``silent_after_s`` (daemon-clock seconds, None: never): a link that delivers nothing
+    for this long is closed and reopened as if lost."""
 
     def __init__(self, name: str, opener: Callable[[], GpsLink], clock: Clock,
-                 backoff: Backoff | None = None) -> None:
+                 backoff: Backoff | None = None, silent_after_s: float | None = None) -> None:
         self.name = name
         self.opener = opener
         self.clock = clock
         self.backoff = backoff if backoff is not None else GPS_BACKOFF
+        self.silent_after_s = silent_after_s
         self.stats = SourceStats()
+        self._down_since: float | None = None
+        """When the current outage began (None while a link delivers)."""
+        self._outage_logged = False
+        """The current outage has had its one log line at error level."""
 
     def run(self, stop: threading.Event, on_data: Callable[[bytes], None],
             on_link: Callable[[bool], None]) -> None:
         """Until ``stop`` is set: ``on_data(bytes)`` for what arrives, ``on_link(up)`` on changes."""
         attempt = 0
-        down_since = self.clock.monotonic()
+        self._down_since = self.clock.monotonic()
         while not stop.is_set():
-            link = self._open(attempt)
+            link = self._open()
             if link is None:
                 attempt += 1
                 stop.wait(self.backoff.delay_s(attempt - 1) / self.clock.rate)
                 continue
-            self._connected(down_since)
+            self.stats.connects += 1
             on_link(True)
             delivered = self._pump(link, stop, on_data)
             if stop.is_set():
                 return
             on_link(False)
-            down_since = self.clock.monotonic()
             # a link that opens but fails before delivering anything must not spin: keep backing off
             attempt = 0 if delivered else attempt + 1
             stop.wait(self.backoff.delay_s(attempt) / self.clock.rate)
             attempt += 1
 
-    def _open(self, attempt: int) -> GpsLink | None:
+    def _open(self) -> GpsLink | None:
         try:
             return self.opener()
         except (OSError, ValueError) as exc:
             self.stats.failed_opens += 1
-            if attempt == 0:
+            if not self._outage_logged:
+                self._outage_logged = True
                 log.error("GPS %s unavailable: %s; retrying every %g-%g s", self.name, exc,
                           self.backoff.first_s, self.backoff.max_s)
             else:
-                log.debug("GPS %s still unavailable (attempt %d): %s", self.name, attempt + 1, exc)
+                log.debug("GPS %s still unavailable: %s", self.name, exc)
             return None
 
-    def _connected(self, down_since: float) -> None:
-        first = self.stats.connects == 0 and self.stats.failed_opens == 0
-        self.stats.connects += 1
-        if first:
+    def _delivering(self, now_s: float) -> None:
+        """The first bytes since the link was lost (or since the start): the outage is over."""
+        down_since, self._down_since, self._outage_logged = self._down_since, None, False
+        if down_since is None:
+            return
+        if self.stats.connects == 1 and self.stats.failed_opens == 0:
             log.info("GPS %s open", self.name)
             return
         self.stats.reconnects += 1
-        outage_s = self.clock.monotonic() - down_since
+        outage_s = now_s - down_since
         self.stats.last_outage_s = outage_s
         self.stats.outage_s = [*self.stats.outage_s[-99:], outage_s]
-        log.warning("GPS %s connected after %.1f s without it", self.name, outage_s)
+        log.warning("GPS %s back after %.1f s without it", self.name, outage_s)
+
+    def _lost(self, why: str, delivered: bool, now_s: float) -> None:
+        """The link failed or fell silent: logged once per outage, however many links fail."""
+        if delivered:
+            self.stats.outages += 1
+            self._down_since = now_s
+        if self._outage_logged:
+            log.debug("GPS %s lost again: %s", self.name, why)
+            return
+        self._outage_logged = True
+        log.error("GPS %s lost: %s; reconnecting", self.name, why)
 
     def _pump(self, link: GpsLink, stop: threading.Event, on_data: Callable[[bytes], None]) -> bool:
-        """Read until the link fails or ``stop``; True if it delivered any bytes."""
+        """Read until the link fails, falls silent, or ``stop``; True if it delivered any bytes."""
         delivered = False
+        last_s = self.clock.monotonic()
         try:
             while not stop.is_set():
                 data = link.read()
+                now_s = self.clock.monotonic()
                 if data:
-                    delivered = True
+                    if not delivered:
+                        delivered = True
+                        self._delivering(now_s)
+                    last_s = now_s
                     on_data(data)
+                elif self.silent_after_s is not None and now_s - last_s >= self.silent_after_s:
+                    self.stats.silences += 1
+                    self._lost(f"nothing received for {now_s - last_s:.1f} s", delivered, now_s)
+                    break
         except OSError as exc:
-            self.stats.outages += 1
-            log.error("GPS %s lost: %s; reconnecting", self.name, exc)
+            self._lost(str(exc), delivered, self.clock.monotonic())
         finally:
             try:
                 link.close()
