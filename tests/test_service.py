@@ -1,4 +1,5 @@
-"""The daemon loop's input side without running it: the CAN inbox and what STATUS counts."""
+"""The daemon loop's input side without running it: the CAN inbox and what STATUS counts, and
+what systemd is told (``STATUS=``)."""
 
 from __future__ import annotations
 
@@ -9,10 +10,13 @@ import can
 import pytest
 
 from gpsguard.config import load_config
-from gpsguard.frames import FrameCodec
+from gpsguard.core.detector import AttackType
+from gpsguard.frames import DaemonState, FrameCodec
 from gpsguard.runtime import service
 from gpsguard.runtime.assemble import build_daemon
 from gpsguard.runtime.clock import SystemClock
+from gpsguard.runtime.events import Event
+from gpsguard.runtime.notify import SystemdNotifier
 from gpsguard_tools.demo import demo_config_text
 
 
@@ -48,3 +52,42 @@ def test_a_full_inbox_drops_and_counts_frames_and_status_reports_them(
     assert daemon.counters.can_dropped == 10
     status = FrameCodec().decode(daemon._status())
     assert status["DROPPED"] == 10
+
+
+ONSET_WALL_S = 1_800_000_000.25
+"""2027-01-15T08:00:00.250Z"""
+
+
+@pytest.mark.parametrize(("state", "event", "text"), [
+    (DaemonState.STARTING, None, "starting"),
+    (DaemonState.OK, None, "ok"),
+    (DaemonState.GPS_UNAVAILABLE, None, "gps_unavailable"),
+    (DaemonState.CAN_STALE, None, "can_stale"),
+    (DaemonState.SPOOFING, Event("e", AttackType.SMALL_BIAS, 12.0, 3.0),
+     "spoofing: small_bias since 2027-01-15T08:00:00.250Z"),
+])
+def test_the_systemd_status_names_the_state_as_the_can_status_frame_does(
+        state: DaemonState, event: Event | None, text: str) -> None:
+    assert service.status_text(state, event, ONSET_WALL_S) == text
+    assert text.split(":")[0] == DaemonState(state).label
+
+
+class Datagrams(SystemdNotifier):
+    def __init__(self) -> None:
+        super().__init__("/run/notify-test")
+        self.sent: list[str] = []
+
+    def notify(self, state: str) -> None:
+        self.sent.append(state)
+
+
+def test_status_is_sent_at_ready_and_again_only_when_its_text_changes() -> None:
+    notifier = Datagrams()
+    notifier.status("starting", ready=True)
+    for text in ("starting", "ok", "ok", "spoofing: stop since 2027-01-15T08:00:00.250Z",
+                 "spoofing: overshoot since 2027-01-15T08:00:00.250Z", "ok", "ok"):
+        notifier.status(text)
+    assert notifier.sent == ["READY=1\nSTATUS=starting", "STATUS=ok",
+                             "STATUS=spoofing: stop since 2027-01-15T08:00:00.250Z",
+                             "STATUS=spoofing: overshoot since 2027-01-15T08:00:00.250Z",
+                             "STATUS=ok"]

@@ -94,6 +94,38 @@ def test_without_the_gps_device_the_service_starts_and_keeps_trying(
     assert stderr.count(f"GPS {tmp_path / 'gps0'} unavailable") == 1, stderr
 
 
+def statuses(sock: socket.socket, until: str, then_watchdogs: int) -> list[str]:
+    """Every ``STATUS=`` sent until ``until`` and ``then_watchdogs`` WATCHDOG=1 pings after it."""
+    seen: list[str] = []
+    pings: int | None = None
+    while pings is None or pings < then_watchdogs:
+        for line in sock.recv(4096).decode().split("\n"):
+            if line.startswith("STATUS="):
+                seen.append(line.removeprefix("STATUS="))
+                pings = 0 if seen[-1] == until else pings
+            elif line == "WATCHDOG=1" and pings is not None:
+                pings += 1
+    return seen
+
+
+def test_systemd_is_told_the_state_at_ready_and_on_each_change_only(
+        tmp_path: Path, pty_path: str, notify_socket: tuple[socket.socket, str]) -> None:
+    sock, sock_path = notify_socket
+    config = write_config(tmp_path, pty_path)  # the receiver sends nothing: no fix
+    env = dict(os.environ, NOTIFY_SOCKET=sock_path, WATCHDOG_USEC="2000000")
+    proc = subprocess.Popen([sys.executable, "-m", "gpsguard", "run", "--config", str(config)],
+                            env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        ready = sock.recv(4096).decode().split("\n")
+        assert ready[:2] == ["READY=1", "STATUS=starting"], ready
+        # no fix for gps.stale_after_s: unavailable, said once over the next 3 s of pings
+        assert statuses(sock, "gps_unavailable", 3) == ["gps_unavailable"]
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10.0) == 0
+    finally:
+        proc.kill()
+
+
 HARNESS = """
 import os, signal, socket, sys, threading
 sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)

@@ -1,4 +1,4 @@
-"""systemd's notify protocol (READY=1, WATCHDOG=1, STOPPING=1) without extra packages."""
+"""systemd's notify protocol (READY=1, STATUS=, WATCHDOG=1, STOPPING=1) without extra packages."""
 
 from __future__ import annotations
 
@@ -14,6 +14,18 @@ class SystemdNotifier:
         if socket_path:
             # an abstract socket is written with a leading '@'
             self._address = "\0" + socket_path[1:] if socket_path.startswith("@") else socket_path
+        self.status_text: str | None = None
+        """The last ``STATUS=`` sent (what ``systemctl status`` shows)."""
+
+    def status(self, text: str, ready: bool = False) -> None:
+        """``STATUS=text`` when it differs from the last one sent; ``ready`` sends READY=1 with it
+        (and always)."""
+        if ready:
+            self.status_text = text
+            self.notify(f"READY=1\nSTATUS={text}")
+        elif text != self.status_text:
+            self.status_text = text
+            self.notify(f"STATUS={text}")
 
     def notify(self, state: str) -> None:
         if self._address is None:

@@ -26,6 +26,7 @@ from typing import Any, Protocol
 import can
 
 from gpsguard.core.monitor import Verdict
+from gpsguard.faultlog import utc_iso
 from gpsguard.frames import DaemonState, FrameCodec
 from gpsguard.nmea import GpsEpoch, NmeaReader
 from gpsguard.runtime.can_input import CanDecoder
@@ -133,6 +134,7 @@ class Daemon:
         self._send_failing = False
         self._controller = "error-active"
         self._reported = DaemonState.STARTING
+        self._onset_wall_s: float | None = None
         self._queue: queue.Queue[tuple[str, Any, float]] = queue.Queue(QUEUE_LIMIT)
         self._inbox: deque[tuple[can.Message, float]] = deque()
         self._can_behind_s = 0.0
@@ -184,7 +186,7 @@ class Daemon:
         gps_thread.start()
         self._threads.append(gps_thread)
         self._restore_state()
-        self.notifier.notify("READY=1")
+        self.notifier.status(status_text(self.states.state, None, None), ready=True)
         log.info("gpsguard running")
         now = self.clock.monotonic()
         self._deadlines = {"status": now, "alert": math.inf, "flush": now, "watchdog": now,
@@ -378,6 +380,7 @@ class Daemon:
             log.warning("spoofing onset %s: %s, displacement error %.2f m, score %.1f, "
                         "consistency %.1f", event.event_id, event.attack.label,
                         verdict.displacement_error_m, verdict.score, verdict.consistency_score)
+            self._onset_wall_s = self.clock.wall()
             self._send(self._alert(verdict, active=True))
             self._deadlines["alert"] = self.clock.monotonic() + self.schedule.alert_period_s
             self.recorder.onset(event, verdict, context)
@@ -444,6 +447,7 @@ class Daemon:
             # one line per change of what STATUS says: visible even while the bus is down
             log.info("state %s -> %s", self._reported.label, self.states.state.label)
             self._reported = self.states.state
+        self.notifier.status(status_text(self.states.state, self.states.event, self._onset_wall_s))
         return self.codec.status(self.states.state, self.nmea.stats.bad_sentences,
                                  self.decoder.bad_total,
                                  self.counters.dropped + self.counters.can_dropped,
@@ -462,6 +466,15 @@ class Daemon:
         if self._send_failing:
             log.warning("CAN send recovered")
             self._send_failing = False
+
+
+def status_text(state: DaemonState, event: Event | None, onset_wall_s: float | None) -> str:
+    """The state for ``systemctl status``: STATUS's state name, and while spoofing its type and
+    since when (UTC, from the wall clock at the onset)."""
+    if state is not DaemonState.SPOOFING or event is None:
+        return state.label
+    since = f" since {utc_iso(onset_wall_s)}" if onset_wall_s is not None else ""
+    return f"{state.label}: {event.attack.label}{since}"
 
 
 def _next(deadline: float, period: float, now: float, counters: Counters) -> float:
