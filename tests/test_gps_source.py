@@ -171,9 +171,10 @@ def test_a_link_silent_for_the_limit_is_reopened_with_backoff_and_logged_once(
     stats = source.stats
     assert (stats.silences, stats.outages, stats.reconnects) == (3, 1, 1)
     errors = [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR]
-    assert len(errors) == 1 and errors[0].startswith(f"GPS {GPSD} lost: nothing received for 4."), \
-        errors
-    assert errors[0].endswith("s; reconnecting")
+    assert len(errors) == 1, errors
+    prefix, suffix = f"GPS {GPSD} lost: nothing received for ", " s; reconnecting"
+    assert errors[0].startswith(prefix) and errors[0].endswith(suffix), errors
+    assert float(errors[0].removeprefix(prefix).removesuffix(suffix)) >= 4.5
     # each silent link was held for the limit, then the backoff: 0.5 s after the link that
     # delivered, then 1 and 2 s after the links that never did
     gaps = [b - a for a, b in zip(device.opened_at, device.opened_at[1:], strict=False)]
