@@ -16,9 +16,10 @@ import can
 import pytest
 
 from gpsguard.frames import DaemonState, FrameCodec
-from gpsguard.runtime import assemble, service
+from gpsguard.runtime import assemble, can_gate
 from gpsguard.runtime.assemble import build_daemon
-from gpsguard.runtime.service import CAN_BEHIND_MAX_S, Schedule
+from gpsguard.runtime.can_gate import CAN_BEHIND_MAX_S
+from gpsguard.runtime.service import Schedule
 from gpsguard_tools import demo
 from gpsguard_tools.demo import ScenarioResult, demo_config_text, run_events
 from gpsguard_tools.replay import Event, drive_events, gps_track
@@ -132,10 +133,10 @@ def test_a_stalled_receive_thread_is_not_a_silent_bus(tmp_path: Path,
     """Epochs wait for the frames a starved receive thread has yet to take, instead of
     calling the bus stale; the control, without the longer wait, does call it stale. And
     the GPS is not called unavailable while its fixes wait longer than ``stale_after_s``."""
-    monkeypatch.setattr(service, "CAN_BEHIND_MAX_S", 0.0)
+    monkeypatch.setattr(can_gate, "CAN_BEHIND_MAX_S", 0.0)
     control = _stalled_run(tmp_path / "control", monkeypatch)
     assert any(s == DaemonState.CAN_STALE for t, s in control if t > 10.0), control
-    monkeypatch.setattr(service, "CAN_BEHIND_MAX_S", CAN_BEHIND_MAX_S)
+    monkeypatch.setattr(can_gate, "CAN_BEHIND_MAX_S", CAN_BEHIND_MAX_S)
     states = _stalled_run(tmp_path / "waits", monkeypatch)
     after_start = [(round(t, 2), s) for t, s in states if t > 10.0]
     assert len(after_start) > 400, states

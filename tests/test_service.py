@@ -16,6 +16,16 @@ from gpsguard.runtime import service
 from gpsguard.runtime.assemble import build_daemon
 from gpsguard.runtime.clock import SystemClock
 from gpsguard.runtime.events import Event
+from gpsguard.runtime.messages import (
+    CanFailed,
+    CanRecovered,
+    CanReopened,
+    CanReopenFailed,
+    CanWake,
+    Mailbox,
+    NmeaRead,
+    can_link_message,
+)
 from gpsguard.runtime.notify import SystemdNotifier
 from gpsguard_tools.demo import demo_config_text
 
@@ -31,27 +41,48 @@ def daemon(tmp_path: Path) -> Iterator[service.Daemon]:
 def test_frames_wait_in_the_inbox_without_waking_the_loop_unless_an_epoch_waits(
         daemon: service.Daemon) -> None:
     frame = FrameCodec().speed_frame(36.0)
-    daemon.on_message_received(frame)
-    assert len(daemon._inbox) == 1 and daemon._queue.empty()
-    daemon._want_can = True
-    daemon.on_message_received(frame)
-    assert len(daemon._inbox) == 2
-    assert daemon._queue.get_nowait()[0] == "can_wake"
+    daemon.inbox.on_message_received(frame)
+    assert len(daemon.inbox) == 1 and len(daemon.mailbox) == 0
+    daemon.inbox.wake_on_frame = True
+    daemon.inbox.on_message_received(frame)
+    assert len(daemon.inbox) == 2
+    woken = daemon.mailbox.get(0.0)
+    assert woken is not None and woken[0] == CanWake()
     daemon._take_can()
-    assert not daemon._inbox
+    assert not daemon.inbox
     assert daemon.pipeline.speed.newest_s is not None
 
 
 def test_a_full_inbox_drops_and_counts_frames_and_status_reports_them(
-        daemon: service.Daemon, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(service, "QUEUE_LIMIT", 50)
+        daemon: service.Daemon) -> None:
+    daemon.inbox.limit = 50
     frame = FrameCodec().speed_frame(36.0)
     for _ in range(60):
-        daemon.on_message_received(frame)
-    assert len(daemon._inbox) == 50
-    assert daemon.counters.can_dropped == 10
+        daemon.inbox.on_message_received(frame)
+    assert len(daemon.inbox) == 50
+    assert daemon.inbox.dropped == 10
     status = FrameCodec().decode(daemon._status())
     assert status["DROPPED"] == 10
+
+
+def test_a_full_mailbox_drops_and_counts_messages() -> None:
+    mailbox = Mailbox(lambda: 7.0, limit=2)
+    for k in range(3):
+        mailbox.put(NmeaRead(bytes([k])))
+    assert mailbox.dropped == 1
+    assert mailbox.get(0.0) == (NmeaRead(b"\x00"), 7.0)
+    assert mailbox.get(0.0) == (NmeaRead(b"\x01"), 7.0)
+    assert mailbox.get(0.0) is None
+
+
+def test_can_link_events_become_typed_messages() -> None:
+    error = OSError(100, "Network is down")
+    assert can_link_message("can_error", error) == CanFailed(error)
+    assert can_link_message("can_recovered", 1.5) == CanRecovered(1.5)
+    assert can_link_message("can_reopen_failed", error) == CanReopenFailed(error)
+    assert can_link_message("can_reopened", (3, 0.7)) == CanReopened(3, 0.7)
+    with pytest.raises(ValueError, match="can_typo"):
+        can_link_message("can_typo", None)
 
 
 ONSET_WALL_S = 1_800_000_000.25

@@ -156,7 +156,7 @@ def soak(minutes: float, speed: float, seed: int, out: Path, sample_s: float = 1
         if t_rel_s >= next_sample[0] and d is not None and meter.n_samples < meter.samples:
             i = meter.n_samples
             meter.t_rel_s[i], meter.rss_mb[i] = t_rel_s, memory_mb()["VmRSS"]
-            meter.queue_len[i], meter.waiting[i] = d._queue.qsize(), len(d._waiting)
+            meter.queue_len[i], meter.waiting[i] = len(d.mailbox), len(d.gate)
             meter.freeze_frames[i] = d.recorder.freeze.buffered[0]
             meter.n_samples += 1
             next_sample[0] += sample_s
@@ -200,7 +200,7 @@ def _figures(meter: _Meter, result: Any, capture: CountingCapture, minutes: floa
         "can_frames_sent": result.facts["frames"], "can_frames_handled": meter.frames_handled,
         "can_frames_lost": result.facts["frames"] - meter.frames_handled,
         "gps_epochs_sent": result.facts["epochs"], "epochs_processed": meter.n_epochs,
-        "queue_dropped": d.counters.dropped, "loop_lag": d.counters.lag,
+        "queue_dropped": d.mailbox.dropped, "loop_lag": d.scheduler.lag,
         "daemon_counters": dict(d.counters.extra), "bad_can": dict(d.decoder.bad),
         "bad_nmea": d.nmea.stats.bad_sentences,
         "queue_len_max": int(meter.queue_len[:n].max()), "waiting_max": int(meter.waiting[:n].max()),
