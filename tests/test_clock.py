@@ -25,10 +25,11 @@ from hypothesis import strategies as st
 from test_can_stale import DaemonBus, run_wrapped
 
 from gpsguard.frames import DaemonState, FrameCodec
-from gpsguard.nmea import NmeaReader, format_rmc, with_checksum
+from gpsguard.nmea import NmeaReader
 from gpsguard.runtime.clock import ScaledClock
 from gpsguard.runtime.timebase import SlidingMin, UtcTracker
 from gpsguard_tools import demo
+from gpsguard_tools.nmea_writer import format_rmc, with_checksum
 from gpsguard_tools.replay import Replayer, drive_events
 from gpsguard_tools.replay_cli import attacked_track
 from gpsguard_tools.synth import synthesize_drive

@@ -26,11 +26,8 @@ from gpsguard.nmea import (
     OTHER_SENTENCES,
     GpsEpoch,
     NmeaReader,
-    format_gga,
-    format_rmc,
-    format_vtg,
-    with_checksum,
 )
+from gpsguard_tools.nmea_writer import format_gga, format_rmc, format_vtg, with_checksum
 
 FUZZ = settings(max_examples=1000, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

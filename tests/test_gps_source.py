@@ -16,7 +16,7 @@ from datetime import UTC, datetime
 import pytest
 
 from gpsguard.frames import DaemonState
-from gpsguard.nmea import NmeaReader, format_gga, format_rmc
+from gpsguard.nmea import NmeaReader
 from gpsguard.runtime.clock import ScaledClock, SystemClock
 from gpsguard.runtime.events import StateTracker
 from gpsguard.runtime.gps_source import (
@@ -27,6 +27,7 @@ from gpsguard.runtime.gps_source import (
     GpsLink,
     GpsSource,
 )
+from gpsguard_tools.nmea_writer import format_gga, format_rmc
 
 RATE = 200.0
 """The scripted sources run on a clock 200x faster than real time: 10 s of backoff is 50 ms."""

@@ -19,17 +19,8 @@ from types import ModuleType
 import pytest
 
 from gpsguard.commands import gps_check
-from gpsguard.nmea import (
-    BAD_KINDS,
-    KNOT_MPS,
-    GpsEpoch,
-    NmeaConfig,
-    NmeaReader,
-    format_gga,
-    format_rmc,
-    format_vtg,
-    with_checksum,
-)
+from gpsguard.nmea import BAD_KINDS, KNOT_MPS, GpsEpoch, NmeaConfig, NmeaReader
+from gpsguard_tools.nmea_writer import format_gga, format_rmc, format_vtg, with_checksum
 
 DATA = Path(__file__).parent / "data" / "nmea"
 FIXTURES = ("ublox_10hz.nmea", "sirf_1hz.nmea", "dirty.nmea")

@@ -28,7 +28,7 @@ import cantools
 import numpy as np
 from cantools.database.can import Database
 
-from gpsguard.nmea import format_gga, format_rmc
+from gpsguard_tools.nmea_writer import format_gga, format_rmc
 
 SEGMENT = "Example_1/b0c9d2329ad1606b|2018-08-02--08-34-47/40"
 BUS = 0

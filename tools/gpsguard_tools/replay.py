@@ -30,9 +30,9 @@ from numpy.typing import NDArray
 
 from gpsguard.core.geo import LocalFrame
 from gpsguard.frames import FrameCodec
-from gpsguard.nmea import format_gga, format_rmc
 from gpsguard.runtime.clock import Clock
 from gpsguard_tools.drive import Drive
+from gpsguard_tools.nmea_writer import format_gga, format_rmc
 
 
 @dataclass

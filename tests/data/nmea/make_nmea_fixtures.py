@@ -13,7 +13,7 @@ from collections.abc import Callable
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
-from gpsguard.nmea import format_gga, format_rmc, format_vtg, with_checksum
+from gpsguard_tools.nmea_writer import format_gga, format_rmc, format_vtg, with_checksum
 
 HERE = Path(__file__).resolve().parent
 EARTH_RADIUS_M = 6_371_000.0
