@@ -304,7 +304,6 @@ def test_gpsd_json_lines_are_dropped_and_nmea_passed_whole_across_reads() -> Non
               + rmc)
     out = b"".join(lines.feed(stream[k:k + 7]) for k in range(0, len(stream), 7))
     assert out == rmc + rmc
-    assert lines.json_lines == 3
 
 
 def test_a_gpsd_line_without_end_is_dropped_once_it_is_too_long() -> None:

@@ -199,7 +199,7 @@ class GpsdLink:
     """A TCP client of gpsd with the raw NMEA watch; passes on the NMEA lines only.
 
     gpsd interleaves its JSON replies (VERSION, DEVICES, WATCH, ERROR) with the sentences;
-    they are whole lines beginning with ``{`` and are dropped (counted in ``json_lines``).
+    they are whole lines beginning with ``{`` and are dropped.
     """
 
     def __init__(self, host: str, port: int) -> None:
@@ -230,7 +230,6 @@ class GpsdLines:
 
     def __init__(self) -> None:
         self._partial = bytearray()
-        self.json_lines = 0
         self.overlong_lines = 0
 
     def feed(self, chunk: bytes) -> bytes:
@@ -243,10 +242,5 @@ class GpsdLines:
             return b""
         complete = bytes(self._partial[:end + 1])
         del self._partial[:end + 1]
-        kept = []
-        for line in complete.splitlines(keepends=True):
-            if line.lstrip().startswith(b"{"):
-                self.json_lines += 1
-            else:
-                kept.append(line)
-        return b"".join(kept)
+        return b"".join(line for line in complete.splitlines(keepends=True)
+                        if not line.lstrip().startswith(b"{"))
