@@ -5,7 +5,6 @@ The fixtures in tests/data/nmea/ are described, with the counts asserted here, i
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import json
 import math
@@ -18,7 +17,9 @@ from types import ModuleType
 
 import pytest
 
+from gpsguard import cli
 from gpsguard.commands import gps_check
+from gpsguard.errors import EX_DATAERR, EX_NOINPUT, EX_UNAVAILABLE
 from gpsguard.nmea import (
     BAD_KINDS,
     KNOT_MPS,
@@ -541,9 +542,7 @@ def test_rate_is_unknown_before_two_epochs() -> None:
 
 
 def _gps_check(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
-    parser = argparse.ArgumentParser()
-    gps_check.add_arguments(parser)
-    code = gps_check.run(parser.parse_args(list(argv)))
+    code = cli.main(["gps-check", *argv])
     out, err = capsys.readouterr()
     return code, out, err
 
@@ -579,35 +578,35 @@ def test_gps_check_text_names_the_gap(capsys: pytest.CaptureFixture[str]) -> Non
     assert out.count("no fix") == 3
 
 
-def test_gps_check_without_any_nmea_exits_1(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+def test_gps_check_without_any_nmea_exits_65(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     path = tmp_path / "noise.bin"
     path.write_bytes(bytes(range(256)) * 8 + b"$GPGGA,1,2*00\r\n")
     code, out, err = _gps_check(capsys, str(path), "--json")
-    assert code == 1
+    assert code == EX_DATAERR
     assert json.loads(out)["epochs"] == 0
     assert str(path) in err
 
 
-def test_gps_check_on_a_missing_path_exits_2_naming_it(capsys: pytest.CaptureFixture[str],
+def test_gps_check_on_a_missing_path_exits_66_naming_it(capsys: pytest.CaptureFixture[str],
                                                        tmp_path: Path) -> None:
     missing = tmp_path / "no-such-capture.nmea"
     code, out, err = _gps_check(capsys, str(missing))
-    assert code == 2
+    assert code == EX_NOINPUT
     assert out == ""
     assert str(missing) in err
 
 
-def test_gps_check_on_a_directory_exits_2(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+def test_gps_check_on_a_directory_exits_66(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     code, _, err = _gps_check(capsys, str(tmp_path))
-    assert code == 2
+    assert code == EX_NOINPUT
     assert str(tmp_path) in err
 
 
 @pytest.mark.skipif(not os.path.exists("/dev/null"), reason="needs /dev/null")
-def test_gps_check_on_a_character_device_that_is_no_serial_port_exits_2(
+def test_gps_check_on_a_character_device_that_is_no_serial_port_exits_69(
         capsys: pytest.CaptureFixture[str]) -> None:
     code, _, err = _gps_check(capsys, "/dev/null", "--seconds", "0.1")
-    assert code == 2
+    assert code == EX_UNAVAILABLE
     assert "serial port /dev/null" in err
 
 
@@ -626,23 +625,27 @@ class _FakePort:
         self._clock[0] += 1 / 64
         return self.chunks.pop(0) if self.chunks else b""
 
+    def close(self) -> None:
+        self.chunks.clear()
+
 
 def test_reading_a_port_feeds_with_the_clock_and_stops_at_the_deadline() -> None:
     now = [100.0]
     port = _FakePort(_lines(_stream(20)), now)  # 4 lines per epoch
-    epochs = gps_check.read_port(port, NmeaReader(), 0.5, clock=lambda: now[0])
+    epochs = gps_check.read_link(port, NmeaReader(), 0.5, clock=lambda: now[0])
     assert now[0] == 100.5
     assert len(port.chunks) == 80 - 32
     assert len(epochs) == 8
     assert epochs[3].receive_s == 100.0 + 15 / 64  # epoch 3's GGA is the 15th chunk
 
 
-def test_read_port_reads_a_pty_through_pyserial() -> None:
-    import serial
+def test_read_link_reads_a_pty_through_the_daemons_serial_link() -> None:
+    from gpsguard.runtime.gps_source import SerialLink
 
     master, slave = os.openpty()
     try:
-        with serial.Serial(os.ttyname(slave), timeout=0.02) as port:
+        port = SerialLink(os.ttyname(slave), 9600)
+        try:
             data = _stream(3).replace(b"\r\n", b"\r")
             os.write(master, data)
             now = [0.0]
@@ -652,7 +655,9 @@ def test_read_port_reads_a_pty_through_pyserial() -> None:
                 return now[0]
 
             reader = NmeaReader()
-            epochs = gps_check.read_port(port, reader, 0.5, clock=clock)
+            epochs = gps_check.read_link(port, reader, 0.5, clock=clock)
+        finally:
+            port.close()
     finally:
         os.close(master)
         os.close(slave)

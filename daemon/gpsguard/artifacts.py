@@ -6,6 +6,7 @@ trained to run; ``gpsguard defaults`` regenerates them.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -258,3 +259,24 @@ def gpsguard_monitor(path: str | Path, predictor: Predictor,
     consistency = load_consistency(path, predictor) if config.consistency is not None else None
     return Monitor(Detector(load_calibration(path, predictor)), config=config,
                    consistency=consistency)
+
+
+def file_sha256(path: str | Path) -> str:
+    """The SHA-256 of a file's bytes, hex: a calibration's id."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 16), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def version_text() -> str:
+    """``gpsguard --version``: the version, then each bundled profile's model and calibration ids."""
+    from gpsguard import __version__
+
+    lines = [f"gpsguard {__version__}"]
+    for profile in BUNDLED_PROFILES:
+        model, calibration = bundled_artifacts(profile)
+        lines.append(f"{profile}: model {load_model(model).identity} ({model.name}), calibration "
+                     f"sha256 {file_sha256(calibration)[:16]} ({calibration.name})")
+    return "\n".join(lines)

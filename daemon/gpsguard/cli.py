@@ -2,16 +2,24 @@
 
 ``gpsguard run`` therefore loads the runtime alone — never torch or matplotlib, which
 only the offline tools' subcommands import, and only inside those subcommands.
+
+The conventions every subcommand shares live here: ``--version``; a ``CommandError`` (or a
+``ConfigError``) is printed as one line and exits with its sysexits.h code; output cut short
+by a closed pipe (``gpsguard … | head``) ends quietly.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import select
 import sys
 from collections.abc import Sequence
 
-from gpsguard.errors import BadInputError
+from gpsguard.errors import EX_DATAERR, EX_USAGE, CommandError
+
+__all__ = ["EX_DATAERR", "EX_USAGE", "SUBCOMMANDS", "build_parser", "main"]
 
 # name -> (module, one-line help). Each module defines add_arguments(parser) and run(args).
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -19,7 +27,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("gpsguard_tools.commands.replay", "replay a session or a CAN log onto a bus and a GPS port"),
     "score": ("gpsguard_tools.commands.score", "score a bench capture against replay labels"),
     "demo": ("gpsguard_tools.commands.demo", "the daemon on a virtual bus replaying a drive with attacks"),
-    "gps-check": ("gpsguard.commands.gps_check", "check an NMEA file or serial port"),
+    "gps-check": ("gpsguard.commands.gps_check", "check an NMEA file, a serial port or gpsd"),
     "faults": ("gpsguard.commands.faults", "list, show and plot fault-log events"),
     "synth": ("gpsguard_tools.commands.synth", "write synthetic drives in HDD format"),
     "train": ("gpsguard_tools.commands.train", "train the displacement MLP (needs torch)"),
@@ -31,8 +39,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("gpsguard_tools.commands.bench", "measure throughput, latency, CPU, memory and training time"),
 }
 
-EX_USAGE = 64
-EX_DATAERR = 65
+EX_SIGPIPE = 128 + 13
+"""What a shell reports for a process ended by SIGPIPE, as ``head`` users expect."""
 
 
 def _load(name: str) -> object:
@@ -46,10 +54,27 @@ def _load(name: str) -> object:
         raise
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the package version and the bundled artifacts' ids (loaded only when asked)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 default: str = argparse.SUPPRESS, help: str | None = None) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=default, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: object, option_string: str | None = None) -> None:
+        from gpsguard.artifacts import version_text
+
+        print(version_text())
+        parser.exit()
+
+
 def build_parser(chosen: str | None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gpsguard", description="GPS spoofing detection: the GPS checked against the "
         "vehicle's own speed and yaw rate.")
+    parser.add_argument("--version", action=_VersionAction,
+                        help="print the version and the bundled model and calibration ids")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
@@ -70,10 +95,32 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EX_USAGE
     try:
         result = _load(args.command).run(args)  # type: ignore[attr-defined]
-    except BadInputError as exc:
+        sys.stdout.flush()
+    except CommandError as exc:
         print(f"gpsguard {args.command}: {exc}", file=sys.stderr)
-        return EX_DATAERR
+        return exc.exit_code
+    except BrokenPipeError:
+        if not _stdout_is_broken():
+            raise
+        return EX_SIGPIPE
     return int(result or 0)
+
+
+def _stdout_is_broken() -> bool:
+    """True when stdout's reader has gone (a pipe without readers polls as an error); stdout
+    is then pointed at /dev/null so the interpreter's own flush at exit does not complain."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # replaced by a test harness: not a pipe
+        return False
+    poll = select.poll()
+    poll.register(fd, select.POLLOUT)
+    if not any(events & select.POLLERR for _, events in poll.poll(0)):
+        return False
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
+    return True
 
 
 if __name__ == "__main__":

@@ -363,18 +363,26 @@ def _gps(t: _Table) -> GpsConfig:
 
 
 def _gpsd_address(t: _Table, source: str) -> GpsdAddress:
-    """``gpsd://HOST[:PORT]`` (port 2947 if left out; IPv6 hosts in brackets)."""
+    try:
+        return parse_gpsd_url(source)
+    except ValueError as exc:
+        raise t.error("source", str(exc)) from None
+
+
+def parse_gpsd_url(source: str) -> GpsdAddress:
+    """``gpsd://HOST[:PORT]`` (port 2947 if left out; IPv6 hosts in brackets); ValueError
+    saying what is expected otherwise."""
     expected = 'must be "gpsd://HOST:PORT" (e.g. "gpsd://127.0.0.1:2947")'
     try:
         url = urllib.parse.urlsplit(source)
         port = url.port
     except ValueError as exc:
-        raise t.error("source", f"{expected}, got {source!r} ({exc})") from None
+        raise ValueError(f"{expected}, got {source!r} ({exc})") from None
     if url.scheme != "gpsd":
-        raise t.error("source", f"{expected}, got {source!r}; a serial port goes in gps.port")
+        raise ValueError(f"{expected}, got {source!r}; a serial port goes in gps.port")
     if not url.hostname or url.username is not None or url.path not in ("", "/") \
             or url.query or url.fragment or port == 0:
-        raise t.error("source", f"{expected}, got {source!r}")
+        raise ValueError(f"{expected}, got {source!r}")
     return GpsdAddress(url.hostname, GPSD_DEFAULT_PORT if port is None else port)
 
 

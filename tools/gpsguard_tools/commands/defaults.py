@@ -17,6 +17,7 @@ import tempfile
 from pathlib import Path
 
 from gpsguard.artifacts import BUNDLED_PROFILES, bundled_path
+from gpsguard.commands.argtypes import positive_int
 from gpsguard_tools.commands import calibrate as calibrate_cmd
 from gpsguard_tools.commands import synth as synth_cmd
 from gpsguard_tools.commands import train as train_cmd
@@ -34,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="where to write (default: the package's data folder)")
     parser.add_argument("--work-dir", type=Path, default=None,
                         help="where to keep the synthetic sessions (default: a temp folder)")
-    parser.add_argument("--epochs", type=int, default=200, help="training epochs (default 200)")
+    parser.add_argument("--epochs", type=positive_int, default=200, help="training epochs (default 200)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 

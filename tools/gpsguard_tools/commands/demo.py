@@ -11,11 +11,12 @@ import tempfile
 from dataclasses import asdict
 from pathlib import Path
 
+from gpsguard.commands.argtypes import positive_float
 from gpsguard_tools.demo import DEMO_MINUTES, DEMO_SEED, Outcome, run_demo
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--speed", type=float, default=10.0,
+    parser.add_argument("--speed", type=positive_float, default=10.0,
                         help="times faster than real time (default 10)")
     parser.add_argument("--out", type=Path, default=None,
                         help="folder for the fault log, config and plot (default: a new temp folder)")

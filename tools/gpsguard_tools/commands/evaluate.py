@@ -7,6 +7,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from gpsguard.commands.argtypes import non_negative_int, positive_float, positive_int
 from gpsguard_tools import attacks, hdd
 from gpsguard_tools.evaluate import bundled_profile, default_jobs, default_setup, evaluate
 from gpsguard_tools.progress import bar
@@ -23,14 +24,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "profile)")
     parser.add_argument("--profile", default=None,
                         help="profile name for the report (default: from the sessions)")
-    parser.add_argument("--repeats", type=int, default=5, help="runs per session and attack")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the attack draws")
+    parser.add_argument("--repeats", type=positive_int, default=5, help="runs per session and attack")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="seed of the attack draws")
     parser.add_argument("--attacks", nargs="+", choices=attacks.ATTACK_KINDS, default=None,
                         help="attack types (default: all)")
-    parser.add_argument("--drift-mps", type=float, default=None,
+    parser.add_argument("--drift-mps", type=positive_float, default=None,
                         help="fix slow-drift's rate in m/s (default: drawn from 0.1-1)")
     parser.add_argument("--report-dir", type=Path, required=True, help="where to write reports")
-    parser.add_argument("--jobs", type=int, default=default_jobs(),
+    parser.add_argument("--jobs", type=positive_int, default=default_jobs(),
                         help="worker processes (default: the usable cores)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 

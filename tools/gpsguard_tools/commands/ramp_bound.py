@@ -7,6 +7,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+from gpsguard.commands.argtypes import non_negative_int, positive_int
 from gpsguard_tools import hdd
 from gpsguard_tools.ramp_bound import RAMPED, noise_z, session_bounds, summary
 
@@ -15,8 +16,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("sessions", type=Path, nargs="+",
                         help="HDD sessions, in evaluate's order (synthetic ones record their "
                              "speedometer's zero cut-off, which the stop bound needs)")
-    parser.add_argument("--repeats", type=int, default=5, help="runs per session and attack")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the attack draws")
+    parser.add_argument("--repeats", type=positive_int, default=5, help="runs per session and attack")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="seed of the attack draws")
     parser.add_argument("--attacks", nargs="+", choices=RAMPED, default=list(RAMPED),
                         help="ramped attacks to bound (default: all three)")
     parser.add_argument("--json", type=Path, default=None, help="also write every run here")

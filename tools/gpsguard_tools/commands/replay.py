@@ -14,6 +14,7 @@ from types import FrameType
 
 import can
 
+from gpsguard.commands.argtypes import non_negative_float, non_negative_int, positive_float
 from gpsguard.frames import FrameCodec
 from gpsguard.runtime.clock import ScaledClock
 from gpsguard_tools import hdd
@@ -39,22 +40,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     gps = parser.add_mutually_exclusive_group(required=True)
     gps.add_argument("--gps-port", help="serial device to write NMEA to")
     gps.add_argument("--gps-pty", action="store_true", help="create a pty and print its path")
-    gps.add_argument("--gps-fd", type=int, help="write NMEA to this inherited file descriptor "
+    gps.add_argument("--gps-fd", type=non_negative_int, help="write NMEA to this inherited file descriptor "
                      "(a pty master a test harness opened)")
     parser.add_argument("--nmea", type=Path, default=None, help="NMEA file to replay with a log")
-    parser.add_argument("--gps-rate", type=float, default=10.0, help="NMEA epochs per second")
-    parser.add_argument("--speed", type=float, default=1.0, help="times real time (default 1)")
+    parser.add_argument("--gps-rate", type=positive_float, default=10.0, help="NMEA epochs per second")
+    parser.add_argument("--speed", type=positive_float, default=1.0, help="times real time (default 1)")
     parser.add_argument("--attack", action="append", default=[], metavar="TYPE[:k=v,...]",
                         help="inject an attack (onset=S, duration=S, magnitude=X); repeatable")
-    parser.add_argument("--drift-mps", type=float, default=None,
+    parser.add_argument("--drift-mps", type=positive_float, default=None,
                         help="slow-drift's rate in m/s (default: drawn from 0.1-1)")
-    parser.add_argument("--seed", type=int, default=0, help="seed for drawn attack parameters")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="seed for drawn attack parameters")
     parser.add_argument("--labels-out", type=Path, default=None, help="ground-truth epochs (JSON)")
     parser.add_argument("--loop", action="store_true", help="replay again and again")
-    parser.add_argument("--delay", type=float, default=0.0,
+    parser.add_argument("--delay", type=non_negative_float, default=0.0,
                         help="wait this many seconds before the first frame (let the unit under "
                              "test start)")
-    parser.add_argument("--max-late-ms", type=float, default=MAX_LATE_S * 1e3,
+    parser.add_argument("--max-late-ms", type=non_negative_float, default=MAX_LATE_S * 1e3,
                         help="skip a CAN frame that could not be sent within this many ms of its "
                              "time (the bus stamps it on arrival, so a late one would move the "
                              "vehicle's signals against the GPS); 0: send every frame, however "
@@ -69,10 +70,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"gpsguard replay: {exc}", file=sys.stderr)
         return 2
     events_factory, total_s, first_s = source
-    if not args.max_late_ms >= 0:  # NaN too
-        print(f"gpsguard replay: --max-late-ms must be 0 or more, got {args.max_late_ms}",
-              file=sys.stderr)
-        return 2
     max_late_s = args.max_late_ms / 1e3 if args.max_late_ms > 0 else None
     bus = can.Bus(interface=args.can_interface, channel=args.can_channel, ignore_config=True)
     fd, write = _gps_writer(args)
@@ -112,8 +109,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _source(args: argparse.Namespace) -> tuple[Callable[[], Iterator[Event]], float, float]:
-    if args.drift_mps is not None and not args.drift_mps > 0:
-        raise ReplayArgumentError(f"--drift-mps must be positive, got {args.drift_mps}")
     if is_log(args.session):
         events, _ = log_events(args.session, args.nmea, [parse_attack(a) for a in args.attack],
                                args.seed, args.drift_mps)

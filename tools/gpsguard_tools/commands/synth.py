@@ -5,17 +5,18 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from gpsguard.commands.argtypes import non_negative_int, positive_float, positive_int
 from gpsguard_tools.progress import bar
 from gpsguard_tools.synth import PROFILES, synthesize_sessions
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="folder to write sessions into")
-    parser.add_argument("--sessions", type=int, default=5, help="number of sessions (default 5)")
-    parser.add_argument("--minutes", type=float, default=20.0, help="minutes per session")
+    parser.add_argument("--sessions", type=positive_int, default=5, help="number of sessions (default 5)")
+    parser.add_argument("--minutes", type=positive_float, default=20.0, help="minutes per session")
     parser.add_argument("--profile", choices=PROFILES, default="hdd-like",
                         help="sensor profile (default hdd-like)")
-    parser.add_argument("--seed", type=int, default=0,
+    parser.add_argument("--seed", type=non_negative_int, default=0,
                         help="batch seed; session i uses seed*1000+i (default 0)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 

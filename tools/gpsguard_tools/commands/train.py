@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from gpsguard.artifacts import save_model
+from gpsguard.commands.argtypes import non_negative_int, positive_int
 from gpsguard_tools.progress import bar
 from gpsguard_tools.sessions import load_prepared
 from gpsguard_tools.train import DEFAULT_EPOCHS, DEFAULT_SAMPLES, collect_windows, train_mlp
@@ -14,11 +15,11 @@ from gpsguard_tools.train import DEFAULT_EPOCHS, DEFAULT_SAMPLES, collect_window
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("sessions", nargs="+", help="clean HDD sessions (or folders of them)")
     parser.add_argument("--out", type=Path, required=True, help="model file to write (.npz)")
-    parser.add_argument("--epochs", type=int, default=DEFAULT_EPOCHS,
+    parser.add_argument("--epochs", type=positive_int, default=DEFAULT_EPOCHS,
                         help=f"training epochs (default {DEFAULT_EPOCHS})")
-    parser.add_argument("--samples", type=int, default=DEFAULT_SAMPLES,
+    parser.add_argument("--samples", type=positive_int, default=DEFAULT_SAMPLES,
                         help=f"clean windows to use (default {DEFAULT_SAMPLES})")
-    parser.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="seed (default 0)")
     parser.add_argument("--loss-plot", type=Path, default=None,
                         help="PNG of the loss curves (default: next to --out)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
