@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from gpsguard.cli import main
+from gpsguard.errors import EX_NOINPUT, EX_UNAVAILABLE
 from gpsguard_tools.replay_cli import ReplayArgumentError, parse_attack, plan_attacks
 from gpsguard_tools.synth import synthesize_drive
 
@@ -80,5 +81,18 @@ def test_a_missing_session_is_a_clear_error(tmp_path: Path) -> None:
     done = subprocess.run([sys.executable, "-m", "gpsguard", "replay", str(tmp_path / "nope"),
                            "--gps-pty", "--can-interface", "virtual"],
                           capture_output=True, text=True, timeout=60)
-    assert done.returncode == 2
-    assert "nope" in done.stderr
+    assert done.returncode == EX_NOINPUT
+    assert done.stderr.strip().splitlines() == [f"gpsguard replay: cannot read {tmp_path / 'nope'}: "
+                                                "no such file or folder"]
+
+
+def test_a_can_bus_that_cannot_be_opened_is_one_line_with_a_hint_exit_69(tmp_path: Path) -> None:
+    # this host's kernel has no CAN (EAFNOSUPPORT); one with CAN has no such interface (ENODEV)
+    done = subprocess.run([sys.executable, "-m", "gpsguard", "replay", str(FIXTURE / "rav4.log"),
+                           "--nmea", str(FIXTURE / "rav4.nmea"), "--gps-pty",
+                           "--can-interface", "socketcan", "--can-channel", "nocan7"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == EX_UNAVAILABLE, done.stderr
+    (line,) = done.stderr.strip().splitlines()
+    assert line.startswith("gpsguard replay: cannot open CAN socketcan/nocan7: ")
+    assert "modprobe vcan && ip link add dev vcan0 type vcan" in line

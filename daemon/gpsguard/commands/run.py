@@ -17,7 +17,6 @@ from gpsguard.config import EX_CONFIG, ConfigError, load_config
 from gpsguard.logsetup import setup_logging
 
 log = logging.getLogger("gpsguard")
-EX_UNAVAILABLE = 69
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,13 +32,13 @@ def run(args: argparse.Namespace) -> int:
         return EX_CONFIG
     setup_logging(config.log.level)
     from gpsguard.runtime.assemble import build_daemon, input_decoder, open_bus, systemd_environment
+    from gpsguard.runtime.can_link import OPEN_ERRORS, open_error
     from gpsguard.runtime.clock import SystemClock
 
     try:
         bus = open_bus(config, input_decoder(config))
-    except (OSError, ValueError, ImportError) as exc:
-        log.error("cannot open CAN %s/%s: %s", config.can.interface, config.can.channel, exc)
-        return EX_UNAVAILABLE
+    except OPEN_ERRORS as exc:
+        raise open_error(exc, config.can.interface, config.can.channel) from None
     watchdog, notify_socket = systemd_environment()
     daemon = build_daemon(config, bus, SystemClock(), watchdog, notify_socket)
 

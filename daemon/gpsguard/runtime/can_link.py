@@ -39,6 +39,7 @@ from typing import Any
 
 import can
 
+from gpsguard.errors import UnavailableError
 from gpsguard.runtime.backoff import Backoff
 
 BACKOFF_FIRST_S = 0.1
@@ -70,6 +71,36 @@ SOCKETCAN_LOGGER = "can.interfaces.socketcan.socketcan"
 
 CAN_BACKOFF = Backoff(first_s=BACKOFF_FIRST_S, max_s=BACKOFF_MAX_S)
 """Reopening the CAN bus, in real seconds: 0.1 s doubling to 2 s."""
+
+
+VCAN_HINT = ("for a virtual bus: modprobe vcan && ip link add dev vcan0 type vcan && "
+             "ip link set up vcan0; or set another CAN interface")
+
+
+OPEN_ERRORS = (can.CanError, OSError, ValueError, ImportError)
+"""What ``can.Bus(...)`` raises when it cannot open (python-can's socketcan: a bare OSError)."""
+
+
+def open_error(exc: Exception, interface: str, channel: str) -> UnavailableError:
+    """One line for a bus that could not be opened: why, and what to do about it."""
+    return UnavailableError(f"cannot open CAN {interface}/{channel}: {exc} "
+                            f"({_open_hint(exc, interface)})")
+
+
+def _open_hint(exc: Exception, interface: str) -> str:
+    if "msgpack" in str(exc):
+        return f"python-can's {interface} interface needs msgpack: pip install msgpack"
+    if isinstance(exc, can.CanInterfaceNotImplementedError | ImportError):
+        return (f"python-can cannot use the {interface} interface here; install what it needs "
+                "or set another CAN interface")
+    code = _errno(exc)
+    if code == errno.EAFNOSUPPORT:
+        return f"this kernel has no SocketCAN: modprobe can; {VCAN_HINT}"
+    if code == errno.ENODEV:
+        return f"no such interface: check ip link; {VCAN_HINT}"
+    if code in (errno.EPERM, errno.EACCES):
+        return "permission denied: run as a user allowed to open it"
+    return "check the interface, the channel and that the device is connected"
 
 
 class CanLink:

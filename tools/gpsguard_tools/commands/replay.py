@@ -15,7 +15,9 @@ from types import FrameType
 import can
 
 from gpsguard.commands.argtypes import non_negative_float, non_negative_int, positive_float
+from gpsguard.errors import BadInputError, NoInputError, UnavailableError, no_input
 from gpsguard.frames import FrameCodec
+from gpsguard.runtime.can_link import OPEN_ERRORS, open_error
 from gpsguard.runtime.clock import ScaledClock
 from gpsguard_tools import hdd
 from gpsguard_tools.replay import GAP_MIN_S, MAX_LATE_S, Event, Replayer, ReplayStats
@@ -66,13 +68,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         source = _source(args)
-    except (ReplayArgumentError, hdd.HddFormatError, OSError) as exc:
+    except ReplayArgumentError as exc:
         print(f"gpsguard replay: {exc}", file=sys.stderr)
         return 2
+    except hdd.HddFormatError as exc:
+        raise BadInputError(str(exc)) from None
+    except OSError as exc:
+        raise no_input(exc.filename or args.session, exc) from None
     events_factory, total_s, first_s = source
     max_late_s = args.max_late_ms / 1e3 if args.max_late_ms > 0 else None
-    bus = can.Bus(interface=args.can_interface, channel=args.can_channel, ignore_config=True)
-    fd, write = _gps_writer(args)
+    try:
+        bus = can.Bus(interface=args.can_interface, channel=args.can_channel, ignore_config=True)
+    except OPEN_ERRORS as exc:
+        raise open_error(exc, args.can_interface, args.can_channel) from None
+    try:
+        fd, write = _gps_writer(args)
+    except OSError as exc:
+        bus.shutdown()
+        raise UnavailableError(f"cannot open GPS port {args.gps_port}: {exc.strerror or exc} "
+                               "(a serial device or a pty's path; --gps-pty makes one)") from None
     stopping = False
 
     def stop(_signum: int, _frame: FrameType | None) -> None:
@@ -109,6 +123,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _source(args: argparse.Namespace) -> tuple[Callable[[], Iterator[Event]], float, float]:
+    for path in (args.session, args.nmea):
+        if path is not None and not path.exists():
+            raise NoInputError(f"cannot read {path}: no such file or folder")
     if is_log(args.session):
         events, _ = log_events(args.session, args.nmea, [parse_attack(a) for a in args.attack],
                                args.seed, args.drift_mps)
