@@ -3,12 +3,24 @@ what it starts with is logged."""
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from gpsguard import cli
 from gpsguard.errors import EX_UNAVAILABLE
+
+
+@pytest.fixture(autouse=True)
+def root_logging() -> Iterator[None]:
+    """`run` points the root logger at this test's stderr; the next test gets it back as it was."""
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level
+    yield
+    root.handlers[:] = handlers
+    root.setLevel(level)
 
 
 def write_config(folder: Path, can_section: str, extra: str = "") -> Path:
