@@ -18,10 +18,9 @@ from gpsguard.artifacts import bundled_path
 from gpsguard.config import (
     EX_CONFIG,
     ConfigError,
-    can_filters,
     load_config,
-    load_dbc,
 )
+from gpsguard.runtime.assemble import input_decoder
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "systemd" / "gpsguard.toml"
@@ -309,9 +308,9 @@ def test_calibration_that_is_not_json(tmp_path: Path) -> None:
 
 def test_can_filters_are_exactly_the_configured_inputs(toyota: Path) -> None:
     config = load_config(toyota)
-    assert can_filters(config, load_dbc(config)) == [
-        {"can_id": 180, "can_mask": 0x7FF, "extended": False},
+    assert sorted(input_decoder(config).filters(), key=lambda f: f["can_id"]) == [
         {"can_id": 36, "can_mask": 0x7FF, "extended": False},
+        {"can_id": 180, "can_mask": 0x7FF, "extended": False},
     ]
 
 
@@ -321,13 +320,13 @@ def test_can_filters_handle_extended_ids_and_shared_messages(toyota: Path) -> No
     text = text.replace('message = "KINEMATICS"', 'message = "EXT_SPEED"').replace(
         'signal = "YAW_RATE"', 'signal = "WHEEL_SPEED"')
     config = load_config(write_config(toyota.parent, text))
-    assert can_filters(config, load_dbc(config)) == [
+    assert input_decoder(config).filters() == [
         {"can_id": 0x18FEF1E5, "can_mask": 0x1FFFFFFF, "extended": True}]
 
 
 def test_a_bus_with_the_filters_receives_only_the_inputs(toyota: Path) -> None:
     config = load_config(toyota)
-    filters = can_filters(config, load_dbc(config))
+    filters = input_decoder(config).filters()
     with can.Bus(interface="virtual", channel="filters-test", receive_own_messages=False,
                  ignore_config=True) as sender, \
             can.Bus(interface="virtual", channel="filters-test", can_filters=filters,

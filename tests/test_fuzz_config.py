@@ -275,7 +275,7 @@ def test_files_that_are_no_npz_archive_are_a_clear_error(tmp_path: Path, content
 
 def test_a_single_npy_array_is_not_a_model(tmp_path: Path) -> None:
     np.save(tmp_path / "m.npy", np.zeros(3))
-    with pytest.raises(ValueError, match="not an .npz archive"):
+    with pytest.raises(ValueError, match=r"m\.npy: cannot read model file: not a gpsguard model \(\.npz"):
         load_model(tmp_path / "m.npy")
 
 

@@ -39,6 +39,8 @@ BUNDLED_PROFILES: dict[str, tuple[str, str]] = {
 logger with cm-level noise, ``consumer`` for a 10 Hz receiver with metre-level wandering
 error and multipath (docs/synthetic-drives.md; ``gpsguard defaults`` makes both)."""
 DEFAULT_PROFILE = "hdd-like"
+NPZ_MAGIC = b"PK\x03\x04"
+"""A .npz is a zip archive; every zip with entries starts with a local file header."""
 MAX_N0 = 2**53
 """The adaptive detector's starting count must stay exact as a float (Welford's update)."""
 
@@ -64,11 +66,15 @@ def bundled_artifacts(profile: str) -> tuple[Path, Path]:
 def load_model(path: str | Path) -> MlpPredictor:
     """An MLP from a .npz of plain arrays: never unpickled; any unreadable file → ModelFileError."""
     try:
-        loaded = np.load(path, allow_pickle=False)
-        if not isinstance(loaded, np.lib.npyio.NpzFile):
-            raise ValueError(f"a single .npy array ({type(loaded).__name__}), not an .npz archive")
-        with loaded as npz:
+        with open(path, "rb") as fh:
+            magic = fh.read(len(NPZ_MAGIC))
+        if magic != NPZ_MAGIC:  # else numpy would suggest allow_pickle, which must never be used
+            raise ModelFileError(f"{path}: cannot read model file: not a gpsguard model (.npz, "
+                                 f"an archive of arrays); it starts {magic!r}")
+        with np.load(path, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
+    except ModelFileError:
+        raise
     # a truncated or corrupted archive raises BadZipFile, EOFError or zlib.error, not OSError
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise ModelFileError(f"{path}: cannot read model file: {exc}") from exc
@@ -119,7 +125,20 @@ def load_calibration_document(path: str | Path) -> dict[str, Any]:
 
 def load_calibration(path: str | Path, predictor: Predictor) -> Calibration:
     """The calibration section for ``predictor`` from a calibration file, validated."""
+    return _calibration_section(load_calibration_document(path), path, predictor)
+
+
+def load_calibration_sections(path: str | Path, predictor: Predictor, with_consistency: bool
+                              ) -> tuple[Calibration, ConsistencyCalibration | None]:
+    """The detector's section and (``with_consistency``) the consistency section, from one read."""
     document = load_calibration_document(path)
+    calibration = _calibration_section(document, path, predictor)
+    consistency = _consistency_section(document, path, predictor) if with_consistency else None
+    return calibration, consistency
+
+
+def _calibration_section(document: dict[str, Any], path: str | Path,
+                         predictor: Predictor) -> Calibration:
     sections = document.get("predictors")
     if not isinstance(sections, dict) or predictor.name not in sections:
         raise CalibrationFileError(f"{path}: no 'predictors.{predictor.name}' section")
@@ -182,7 +201,11 @@ def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
 
 def load_consistency(path: str | Path, predictor: Predictor) -> ConsistencyCalibration:
     """The ``predictors.<name>.consistency`` section of a calibration file, validated."""
-    document = load_calibration_document(path)
+    return _consistency_section(load_calibration_document(path), path, predictor)
+
+
+def _consistency_section(document: dict[str, Any], path: str | Path,
+                         predictor: Predictor) -> ConsistencyCalibration:
     where = f"{path}: predictors.{predictor.name}.consistency"
     section = document.get("predictors", {}).get(predictor.name, {}).get("consistency")
     if section is None:

@@ -4,7 +4,9 @@ A bad file is a start-up failure with one message that names the file and the ke
 (``/etc/gpsguard/gpsguard.toml: can.speed.unit: must be one of …``); the daemon prints it
 and exits with ``EX_CONFIG`` (78), which the unit's ``RestartPreventExitStatus`` keeps
 from being restarted in a loop. Validation goes as far as loading the DBC, the model and
-the calibration, so a config that loads is one the daemon can run with.
+the calibrations (``config_artifacts``), once: a config that loads is one the daemon can
+run with, and the daemon is built from what was loaded (``Config.loaded``). The key reader
+is ``config_table.Table``.
 
 Relative paths are taken from the config file's folder; ``""`` for ``can.dbc``,
 ``detector.model`` or ``detector.calibration`` means the file bundled with the package
@@ -13,30 +15,22 @@ for ``detector.profile``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-import os
 import tomllib
 import urllib.parse
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import can
-import cantools
-from cantools.database.can import Database
 
-from gpsguard.artifacts import (
-    BUNDLED_PROFILES,
-    DEFAULT_PROFILE,
-    bundled_path,
-    load_calibration,
-    load_model,
-)
-from gpsguard.core.detector import Calibration
-from gpsguard.core.predictor import MlpPredictor
-
-EX_CONFIG = 78
-"""sysexits.h: configuration error. The systemd unit does not restart on it."""
+from gpsguard.artifacts import BUNDLED_PROFILES, DEFAULT_PROFILE
+from gpsguard.config_artifacts import Artifacts, load_artifacts
+from gpsguard.config_artifacts import load_dbc as load_dbc
+from gpsguard.config_table import Table
+from gpsguard.errors import EX_CONFIG as EX_CONFIG
+from gpsguard.errors import ConfigError
 
 SPEED_UNITS: dict[str, float] = {"km/h": 1.0 / 3.6, "m/s": 1.0, "mph": 0.44704}
 """Speed unit → metres per second per unit."""
@@ -50,21 +44,10 @@ GPS_BAUDS = (4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
 NO_BITRATE_INTERFACES = frozenset({"socketcan", "virtual", "udp_multicast", "socketcand", "serial"})
 """python-can interfaces whose bit rate is not set by the bus object (SocketCAN: ``ip link``)."""
 STANDARD_ID_MASK = 0x7FF
-EXTENDED_ID_MASK = 0x1FFFFFFF
 BUNDLED_DBC = "gpsguard.dbc"
 GPSD_DEFAULT_PORT = 2947
 SERIAL_ONLY_GPS_KEYS = ("port", "baud")
 """gps keys that describe a serial port, and so cannot be combined with gps.source."""
-
-
-class ConfigError(Exception):
-    """A config file that cannot be used. ``key`` is the dotted key, or None for the file."""
-
-    def __init__(self, path: str | Path, key: str | None, reason: str) -> None:
-        self.path = str(path)
-        self.key = key
-        self.reason = reason
-        super().__init__(f"{self.path}: {key}: {reason}" if key else f"{self.path}: {reason}")
 
 
 @dataclass(frozen=True)
@@ -189,91 +172,17 @@ class Config:
     detector: DetectorConfig
     log: LogConfig
     state: StateConfig
+    artifacts: Artifacts | None = field(default=None, compare=False, repr=False)
+    """The DBC, model and calibrations the config names, loaded and checked once by
+    ``load_config``; None only from ``parse_config``, which opens no file."""
 
-
-_REQUIRED = object()
-
-
-class _Table:
-    """One TOML table being read: typed getters, then ``done()`` rejects unknown keys."""
-
-    def __init__(self, data: dict[str, Any], prefix: str, file: Path) -> None:
-        self.data = data
-        self.prefix = prefix
-        self.file = file
-        self.seen: set[str] = set()
-
-    def key(self, name: str) -> str:
-        return f"{self.prefix}.{name}" if self.prefix else name
-
-    def error(self, name: str, reason: str) -> ConfigError:
-        return ConfigError(self.file, self.key(name), reason)
-
-    def raw(self, name: str, default: Any) -> Any:
-        self.seen.add(name)
-        if name in self.data:
-            return self.data[name]
-        if default is _REQUIRED:
-            raise self.error(name, "required key is missing")
-        return default
-
-    def table(self, name: str) -> _Table:
-        value = self.raw(name, {})
-        if not isinstance(value, dict):
-            raise self.error(name, f"must be a table ([{self.key(name)}]), got {_describe(value)}")
-        return _Table(value, self.key(name), self.file)
-
-    def string(self, name: str, default: Any = _REQUIRED, allow_empty: bool = False) -> str:
-        value = self.raw(name, default)
-        if not isinstance(value, str):
-            raise self.error(name, f"must be a string, got {_describe(value)}")
-        if not value and not allow_empty:
-            raise self.error(name, "must not be empty")
-        if any(ord(ch) < 0x20 or ord(ch) == 0x7F for ch in value):
-            # no name, path or device has one; a NUL would only fail later, deep in the runtime
-            raise self.error(name, f"must not contain control characters, got {value!r}")
-        return value
-
-    def choice(self, name: str, choices: tuple[str, ...], default: Any = _REQUIRED) -> str:
-        value = self.string(name, default, allow_empty=True)
-        if value not in choices:
-            raise self.error(name, f"must be one of {', '.join(map(repr, choices))}, got {value!r}")
-        return value
-
-    def integer(self, name: str, default: Any, lo: int, hi: int) -> int:
-        value = self.raw(name, default)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(name, f"must be an integer, got {_describe(value)}")
-        if not lo <= value <= hi:
-            raise self.error(name, f"must be between {lo} and {hi}, got {value}")
-        return value
-
-    def number(self, name: str, default: Any, lo: float, hi: float) -> float:
-        value = self.raw(name, default)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.error(name, f"must be a number, got {_describe(value)}")
-        if not (math.isfinite(value) and lo <= value <= hi):
-            raise self.error(name, f"must be between {lo:g} and {hi:g}, got {value!r}")
-        return float(value)
-
-    def path(self, name: str, default: Any, bundled: str | None = None) -> Path:
-        """A path relative to the config's folder; ``""`` means the bundled file ``bundled``."""
-        value = self.string(name, default, allow_empty=bundled is not None)
-        if not value and bundled is not None:
-            return bundled_path(bundled)
-        return Path(os.path.abspath(self.file.parent / value))
-
-    def done(self) -> None:
-        unknown = sorted(set(self.data) - self.seen)
-        if unknown:
-            known = ", ".join(sorted(self.seen)) or "none"
-            raise self.error(unknown[0], f"unknown key (known keys here: {known})")
-
-
-def _describe(value: Any) -> str:
-    kind = {dict: "table", list: "array", str: "string", bool: "boolean", int: "integer",
-            float: "float"}.get(type(value), type(value).__name__)
-    return f"{value!r} ({kind})" if kind != "table" else "a table"
+    @property
+    def loaded(self) -> Artifacts:
+        """``artifacts``, which ``load_config`` always sets."""
+        if self.artifacts is None:
+            raise ConfigError(self.path, None, "its DBC, model and calibration were never loaded "
+                              "(load_config loads them; parse_config only checks the keys)")
+        return self.artifacts
 
 
 def load_config(path: str | Path) -> Config:
@@ -289,15 +198,12 @@ def load_config(path: str | Path) -> Config:
     except UnicodeDecodeError as exc:
         raise ConfigError(file, None, f"invalid TOML: not UTF-8 ({exc.reason})") from exc
     config = parse_config(data, file)
-    db = load_dbc(config)
-    check_dbc(config, db)
-    load_detector(config)
-    return config
+    return dataclasses.replace(config, artifacts=load_artifacts(config))
 
 
 def parse_config(data: dict[str, Any], file: Path) -> Config:
     """Types, ranges and unknown keys of already-parsed TOML; files are not opened."""
-    root = _Table(data, "", file)
+    root = Table(data, "", file)
     config = Config(path=file, can=_can(root.table("can")), gps=_gps(root.table("gps")),
                     output=_output(root.table("output")), detector=_detector(root.table("detector")),
                     log=_log(root.table("log")), state=_state(root.table("state")))
@@ -305,7 +211,7 @@ def parse_config(data: dict[str, Any], file: Path) -> Config:
     return config
 
 
-def _can(t: _Table) -> CanConfig:
+def _can(t: Table) -> CanConfig:
     interface = t.string("interface", "socketcan")
     if interface not in can.interfaces.VALID_INTERFACES:
         raise t.error("interface", f"unknown python-can interface {interface!r} (known: "
@@ -323,7 +229,7 @@ def _can(t: _Table) -> CanConfig:
     return cfg
 
 
-def _speed(t: _Table) -> SpeedInput:
+def _speed(t: Table) -> SpeedInput:
     cfg = SpeedInput(message=t.string("message", "GPSGUARD_SPEED"),
                      signal=t.string("signal", "SPEED"),
                      unit=t.choice("unit", tuple(SPEED_UNITS), "km/h"),
@@ -332,7 +238,7 @@ def _speed(t: _Table) -> SpeedInput:
     return cfg
 
 
-def _yaw_rate(t: _Table) -> YawRateInput:
+def _yaw_rate(t: Table) -> YawRateInput:
     cfg = YawRateInput(message=t.string("message", "GPSGUARD_YAW_RATE"),
                        signal=t.string("signal", "YAW_RATE"),
                        unit=t.choice("unit", tuple(YAW_RATE_UNITS), "deg/s"),
@@ -342,7 +248,7 @@ def _yaw_rate(t: _Table) -> YawRateInput:
     return cfg
 
 
-def _gps(t: _Table) -> GpsConfig:
+def _gps(t: Table) -> GpsConfig:
     baud = t.integer("baud", 9600, 1, 4_000_000)
     if baud not in GPS_BAUDS:
         raise t.error("baud", f"must be one of {', '.join(map(str, GPS_BAUDS))}, got {baud}")
@@ -362,7 +268,7 @@ def _gps(t: _Table) -> GpsConfig:
     return cfg
 
 
-def _gpsd_address(t: _Table, source: str) -> GpsdAddress:
+def _gpsd_address(t: Table, source: str) -> GpsdAddress:
     try:
         return parse_gpsd_url(source)
     except ValueError as exc:
@@ -386,7 +292,7 @@ def parse_gpsd_url(source: str) -> GpsdAddress:
     return GpsdAddress(url.hostname, GPSD_DEFAULT_PORT if port is None else port)
 
 
-def _output(t: _Table) -> OutputConfig:
+def _output(t: Table) -> OutputConfig:
     cfg = OutputConfig(alert_id=t.integer("alert_id", 0x5A0, 0, STANDARD_ID_MASK),
                        status_id=t.integer("status_id", 0x5A1, 0, STANDARD_ID_MASK),
                        alert_rate_hz=t.integer("alert_rate_hz", 10, 1, 100))
@@ -396,7 +302,7 @@ def _output(t: _Table) -> OutputConfig:
     return cfg
 
 
-def _detector(t: _Table) -> DetectorConfig:
+def _detector(t: Table) -> DetectorConfig:
     profile = t.choice("profile", tuple(BUNDLED_PROFILES), DEFAULT_PROFILE)
     model, calibration = BUNDLED_PROFILES[profile]
     cfg = DetectorConfig(mode=t.choice("mode", DETECTOR_MODES, "gpsguard"),
@@ -407,89 +313,20 @@ def _detector(t: _Table) -> DetectorConfig:
     return cfg
 
 
-def _log(t: _Table) -> LogConfig:
+def _log(t: Table) -> LogConfig:
     cfg = LogConfig(dir=t.path("dir", "/var/log/gpsguard"),
                     max_bytes=t.integer("max_bytes", 10_000_000, 65_536, 10**10),
                     backups=t.integer("backups", 5, 1, 1000),
                     freeze_frame_s=t.number("freeze_frame_s", 10, 0.0, 120.0),
-                    level=t.choice("level", LOG_LEVELS, "info"))
+                    level=t.choice("level", LOG_LEVELS, "info", fold_case=True))
     t.done()
     return cfg
 
 
-def _state(t: _Table) -> StateConfig:
+def _state(t: Table) -> StateConfig:
     cfg = StateConfig(dir=t.path("dir", "/var/lib/gpsguard"),
                       save_interval_s=t.number("save_interval_s", 60, 0.1, 3600.0))
     t.done()
     return cfg
 
 
-def load_dbc(config: Config) -> Database:
-    """The input DBC (cantools, ``strict=False``); ConfigError naming ``can.dbc``."""
-    path = config.can.dbc
-    try:
-        db = cantools.database.load_file(path, strict=False)
-    except OSError as exc:
-        raise ConfigError(config.path, "can.dbc", f"cannot read {path}: {exc.strerror or exc}") from exc
-    except (cantools.database.UnsupportedDatabaseFormatError, UnicodeDecodeError, ValueError) as exc:
-        raise ConfigError(config.path, "can.dbc", f"{path} is not a loadable DBC: {exc}") from exc
-    if not isinstance(db, Database):
-        raise ConfigError(config.path, "can.dbc", f"{path} is a diagnostics database, not a DBC")
-    return db
-
-
-def check_dbc(config: Config, db: Database) -> None:
-    """The configured messages and signals exist, and the outputs do not reuse their ids."""
-    ids: dict[int, str] = {}
-    for section, source in (("can.speed", config.can.speed), ("can.yaw_rate", config.can.yaw_rate)):
-        names = sorted(m.name for m in db.messages)
-        try:
-            message = db.get_message_by_name(source.message)
-        except KeyError:
-            raise ConfigError(config.path, f"{section}.message",
-                              f"no message {source.message!r} in {config.can.dbc} "
-                              f"(it has: {_listing(names)})") from None
-        signals = [s.name for s in message.signals]
-        if source.signal not in signals:
-            raise ConfigError(config.path, f"{section}.signal",
-                              f"message {source.message!r} has no signal {source.signal!r} "
-                              f"(it has: {_listing(signals)})")
-        if not message.is_extended_frame:
-            ids[message.frame_id] = source.message
-    for key in ("alert_id", "status_id"):
-        frame_id = getattr(config.output, key)
-        if frame_id in ids:
-            raise ConfigError(config.path, f"output.{key}",
-                              f"0x{frame_id:X} is the input message {ids[frame_id]!r}")
-
-
-def _listing(names: list[str], limit: int = 40) -> str:
-    shown = ", ".join(names[:limit]) or "nothing"
-    return shown + (f", … ({len(names) - limit} more)" if len(names) > limit else "")
-
-
-def load_detector(config: Config) -> tuple[MlpPredictor, Calibration]:
-    """The model and its calibration section; their ValueErrors become ConfigErrors."""
-    try:
-        predictor = load_model(config.detector.model)
-    except ValueError as exc:
-        raise ConfigError(config.path, "detector.model", str(exc)) from exc
-    try:
-        calibration = load_calibration(config.detector.calibration, predictor)
-    except ValueError as exc:
-        raise ConfigError(config.path, "detector.calibration", str(exc)) from exc
-    return predictor, calibration
-
-
-def can_filters(config: Config, db: Database) -> list[dict[str, Any]]:
-    """python-can receive filters that pass exactly the configured input messages."""
-    filters: list[dict[str, Any]] = []
-    for source in (config.can.speed, config.can.yaw_rate):
-        message = db.get_message_by_name(source.message)
-        extended = bool(message.is_extended_frame)
-        entry = {"can_id": message.frame_id,
-                 "can_mask": EXTENDED_ID_MASK if extended else STANDARD_ID_MASK,
-                 "extended": extended}
-        if entry not in filters:
-            filters.append(entry)
-    return filters

@@ -58,3 +58,18 @@ class CannotCreateError(CommandError):
 def no_input(path: object, exc: OSError, what: str = "") -> NoInputError:
     """``cannot read [what ]PATH: reason`` for a failed open of an input file."""
     return NoInputError(f"cannot read {what + ' ' if what else ''}{path}: {exc.strerror or exc}")
+
+
+class ConfigError(CommandError):
+    """A config file that cannot be used. ``key`` is the dotted key, or None for the file.
+
+    Printed as ``FILE: KEY: REASON``; exits ``EX_CONFIG`` (78), which the unit's
+    ``RestartPreventExitStatus`` keeps from being restarted in a loop."""
+
+    exit_code = EX_CONFIG
+
+    def __init__(self, path: object, key: str | None, reason: str) -> None:
+        self.path = str(path)
+        self.key = key
+        self.reason = reason
+        super().__init__(f"{self.path}: {key}: {reason}" if key else f"{self.path}: {reason}")

@@ -1,7 +1,10 @@
 """gpsguard run: the service. CAN + GPS (serial or gpsd) in, alert frames and fault log out.
 
-A missing CAN interface is fatal (69, systemd restarts the unit); a missing GPS is not: the
-daemon starts, reports GPS unavailable in STATUS and keeps reopening the port (or gpsd).
+Start-up loads and checks everything before the daemon is built: the config with its DBC,
+model and calibrations (a problem is one line naming the file and key, exit 78), the log and
+state folders (exit 73), the CAN bus (exit 69, systemd restarts the unit). A missing GPS is
+not fatal: the daemon starts, reports GPS unavailable in STATUS and keeps reopening the port
+(or gpsd).
 """
 
 from __future__ import annotations
@@ -9,11 +12,12 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
-import sys
 from pathlib import Path
 from types import FrameType
 
-from gpsguard.config import EX_CONFIG, ConfigError, load_config
+from gpsguard import __version__
+from gpsguard.config import Config, load_config
+from gpsguard.config_artifacts import check_writable_dirs
 from gpsguard.logsetup import setup_logging
 
 log = logging.getLogger("gpsguard")
@@ -24,12 +28,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="config file (default /etc/gpsguard/gpsguard.toml)")
 
 
+def startup_line(config: Config) -> str:
+    """What the daemon starts with, in one log line: enough to tell two installs apart."""
+    artifacts = config.loaded
+    return (f"gpsguard {__version__} starting: CAN {config.can.interface}/{config.can.channel}, "
+            f"GPS {config.gps.source_name}, mode {config.detector.mode}, model "
+            f"{artifacts.model.identity} ({config.detector.model}), calibration sha256 "
+            f"{artifacts.calibration_sha256[:16]} ({config.detector.calibration})")
+
+
 def run(args: argparse.Namespace) -> int:
-    try:
-        config = load_config(args.config)
-    except ConfigError as exc:
-        print(f"gpsguard: {exc}", file=sys.stderr)
-        return EX_CONFIG
+    config = load_config(args.config)
+    check_writable_dirs(config)
     setup_logging(config.log.level)
     from gpsguard.runtime.assemble import build_daemon, input_decoder, open_bus, systemd_environment
     from gpsguard.runtime.can_link import OPEN_ERRORS, open_error
@@ -39,8 +49,13 @@ def run(args: argparse.Namespace) -> int:
         bus = open_bus(config, input_decoder(config))
     except OPEN_ERRORS as exc:
         raise open_error(exc, config.can.interface, config.can.channel) from None
+    log.info("%s", startup_line(config))
     watchdog, notify_socket = systemd_environment()
-    daemon = build_daemon(config, bus, SystemClock(), watchdog, notify_socket)
+    try:
+        daemon = build_daemon(config, bus, SystemClock(), watchdog, notify_socket)
+    except BaseException:
+        bus.shutdown()
+        raise
 
     def stop(signum: int, _frame: FrameType | None) -> None:
         log.info("signal %d: stopping", signum)

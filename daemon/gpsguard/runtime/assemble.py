@@ -14,12 +14,11 @@ from pathlib import Path
 
 import can
 
-from gpsguard.artifacts import load_consistency
-from gpsguard.config import Config, ConfigError, load_dbc, load_detector
+from gpsguard.config import Config
 from gpsguard.core.detector import Detector
 from gpsguard.core.monitor import GPSGUARD, PAPER, Monitor
 from gpsguard.core.predictor import MlpPredictor
-from gpsguard.faultlog import file_identity, new_event_id
+from gpsguard.faultlog import new_event_id
 from gpsguard.frames import FrameCodec
 from gpsguard.runtime.can_input import CanDecoder, SignalSpec
 from gpsguard.runtime.clock import Clock
@@ -32,27 +31,23 @@ from gpsguard.runtime.state import StateStore
 
 
 def input_decoder(config: Config) -> CanDecoder:
-    db = load_dbc(config)
     speed = SignalSpec(config.can.speed.message, config.can.speed.signal, config.can.speed.unit)
     yaw = SignalSpec(config.can.yaw_rate.message, config.can.yaw_rate.signal,
                      config.can.yaw_rate.unit, config.can.yaw_rate.positive)
-    return CanDecoder(db, speed, yaw)
+    return CanDecoder(config.loaded.dbc, speed, yaw)
 
 
 def detector_parts(config: Config) -> tuple[MlpPredictor, Monitor, Path]:
-    model, calibration = load_detector(config)
+    """The model, the monitor for ``detector.mode`` and the calibration file, from what
+    ``load_config`` loaded."""
+    artifacts = config.loaded
     calibration_path = Path(config.detector.calibration)
     if config.detector.mode == "paper":
-        monitor = Monitor(Detector(calibration, paper_types=True), config=PAPER)
+        monitor = Monitor(Detector(artifacts.calibration, paper_types=True), config=PAPER)
     else:
-        consistency = None
-        if GPSGUARD.consistency is not None:
-            try:
-                consistency = load_consistency(calibration_path, model)
-            except ValueError as exc:
-                raise ConfigError(config.path, "detector.calibration", str(exc)) from exc
-        monitor = Monitor(Detector(calibration), config=GPSGUARD, consistency=consistency)
-    return model, monitor, calibration_path
+        monitor = Monitor(Detector(artifacts.calibration), config=GPSGUARD,
+                          consistency=artifacts.consistency)
+    return artifacts.model, monitor, calibration_path
 
 
 def open_bus(config: Config, decoder: CanDecoder) -> can.BusABC:
@@ -89,7 +84,7 @@ def build_daemon(config: Config, bus: can.BusABC, clock: Clock, watchdog_usec: s
                         state_period_s=config.state.save_interval_s)
     store = StateStore(config.state.dir, {"model_identity": model.identity,
                                           "calibration_sha256":
-                                          file_identity(calibration_path)["sha256"],
+                                          config.loaded.calibration_sha256,
                                           "mode": config.detector.mode})
     gps = gps if gps is not None else gps_source(config, clock)
     return Daemon(bus, gps, pipeline, decoder, codec, recorder, clock,
