@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml
 # The main job: the daemon in-process on a virtual CAN bus and a pty GPS, replaying the
 # built-in drive with the four attacks scripted in (10x real time, about a minute).
 demo: install
-	$(BIN)/gpsguard demo --out $(OUT)/demo --summary-json $(OUT)/demo/summary.json
+	$(BIN)/gpsguard demo --out $(OUT)/demo --json-out $(OUT)/demo/summary.json
 
 test: install lint
 	$(BIN)/python -m pytest -q
@@ -57,7 +57,7 @@ table2-consumer: install
 # BENCH_ARGS=--quick for a quick look, BENCH_ARGS="--only core,latency" for some parts).
 bench: install
 	mkdir -p $(OUT)/bench
-	$(BIN)/gpsguard bench --json $(OUT)/bench/bench.json --details $(OUT)/bench/details.json \
+	$(BIN)/gpsguard bench --json-out $(OUT)/bench/bench.json --details-out $(OUT)/bench/details.json \
 		$(BENCH_ARGS)
 
 # Regenerate the bundled model and calibrations (seeds in tools/gpsguard_tools/commands/defaults.py).

@@ -21,8 +21,8 @@ def test_quick_core_and_evaluate_write_every_headline_key(tmp_path: Path,
                                                           capsys: pytest.CaptureFixture[str]) -> None:
     pytest.importorskip("torch")
     out = tmp_path / "bench.json"
-    args = argparse.Namespace(json=out, details=tmp_path / "details.json", quick=True,
-                              only=("core", "evaluate"))
+    args = argparse.Namespace(json=False, json_out=out, details_out=tmp_path / "details.json",
+                              quick=True, only=("core", "evaluate"))
     assert bench.run(args) == 0
     figures = json.loads(out.read_text())
     assert set(figures) == {*HEADLINE_KEYS, "machine"}

@@ -18,7 +18,7 @@ import pytest
 
 from gpsguard import __version__, cli
 from gpsguard.artifacts import bundled_artifacts, load_model
-from gpsguard.errors import EX_DATAERR, EX_UNAVAILABLE
+from gpsguard.errors import EX_CANTCREAT, EX_DATAERR, EX_NOINPUT, EX_UNAVAILABLE
 
 ROOT = Path(__file__).resolve().parent.parent
 NMEA = ROOT / "tests" / "data" / "nmea"
@@ -188,3 +188,57 @@ def test_gps_check_on_gpsd_not_listening_is_one_line_exit_69(capsys: pytest.Capt
     assert out == ""
     lines = err.strip().splitlines()
     assert len(lines) == 1 and f"gpsd://127.0.0.1:{port}" in lines[0] and "gpsd" in lines[0]
+
+
+# --- one --json convention ------------------------------------------------------------------------
+
+
+JSON_COMMANDS = {  # command -> arguments it needs besides the JSON options
+    "bench": [], "ramp-bound": ["s"], "score": ["c.log", "--labels", "l.json"], "gps-check": ["f"],
+}
+JSON_OUT_COMMANDS = {"bench": [], "ramp-bound": ["s"], "demo": []}
+
+
+@pytest.mark.parametrize("name", sorted(JSON_COMMANDS))
+def test_json_is_a_flag_that_prints_to_stdout(name: str) -> None:
+    args = cli.build_parser(name).parse_args([name, *JSON_COMMANDS[name], "--json"])
+    assert args.json is True
+
+
+@pytest.mark.parametrize("name", sorted(JSON_OUT_COMMANDS))
+def test_json_out_names_the_file_to_write(name: str, tmp_path: Path) -> None:
+    out = tmp_path / "out.json"
+    args = cli.build_parser(name).parse_args([name, *JSON_OUT_COMMANDS[name], "--json-out", str(out)])
+    assert args.json_out == out
+
+
+def test_a_json_file_that_cannot_be_written_is_one_line_exit_73(tmp_path: Path) -> None:
+    from gpsguard.commands.output import write_json
+    from gpsguard.errors import CannotCreateError
+
+    target = tmp_path / "no-such-folder" / "out.json"
+    with pytest.raises(CannotCreateError) as info:
+        write_json(target, {"a": 1})
+    assert info.value.exit_code == EX_CANTCREAT
+    assert str(info.value) == f"cannot write {target}: No such file or directory"
+
+
+# --- offline commands: what they cannot open ------------------------------------------------------
+
+
+def test_score_names_a_missing_capture_exit_66(capsys: pytest.CaptureFixture[str],
+                                               tmp_path: Path) -> None:
+    missing = tmp_path / "capture.log"
+    code, _, err = _run(capsys, "score", str(missing), "--labels", str(tmp_path / "l.json"))
+    assert code == EX_NOINPUT
+    assert err.strip().splitlines() == [f"gpsguard score: cannot read {missing}: no such file"]
+
+
+def test_synth_names_a_folder_it_cannot_create_exit_73(capsys: pytest.CaptureFixture[str],
+                                                       tmp_path: Path) -> None:
+    (tmp_path / "file").write_text("")
+    out = tmp_path / "file" / "sessions"
+    code, _, err = _run(capsys, "synth", "--out", str(out), "--sessions", "1", "--minutes", "0.1",
+                        "--quiet")
+    assert code == EX_CANTCREAT
+    assert err.strip().splitlines() == [f"gpsguard synth: cannot create {out}: Not a directory"]

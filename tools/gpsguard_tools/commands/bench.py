@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from gpsguard.commands.output import add_json_arguments, write_json
 from gpsguard_tools.bench import (
     HEADLINE_KEYS,
     PARTS,
@@ -28,10 +29,9 @@ def _parts(text: str) -> tuple[str, ...]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", type=Path, default=None,
-                        help="write the headline figures (and the machine) as JSON")
-    parser.add_argument("--details", type=Path, default=None,
-                        help="write every measured figure as JSON")
+    add_json_arguments(parser, "the headline figures (and the machine)")
+    parser.add_argument("--details-out", type=Path, default=None, metavar="PATH",
+                        help="write every measured figure as JSON to PATH")
     parser.add_argument("--quick", action="store_true",
                         help="small sizes (a couple of minutes in all); not for reporting")
     parser.add_argument("--only", type=_parts, default=PARTS, metavar="PART[,PART...]",
@@ -41,11 +41,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     results = run_bench(BenchPlan(tuple(args.only), bool(args.quick)), stderr_progress())
     figures = headline(results)
-    print(summary(results, figures))
-    if args.json:
-        args.json.write_text(json.dumps(figures, indent=2) + "\n")
-    if args.details:
-        args.details.write_text(json.dumps(results, indent=2) + "\n")
+    print(json.dumps(figures, indent=2) if args.json else summary(results, figures))
+    if args.json_out:
+        write_json(args.json_out, figures)
+    if args.details_out:
+        write_json(args.details_out, results)
     return 0
 
 

@@ -4,7 +4,6 @@ the four attacks scripted in, faster than real time. Prints events as they happe
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 import tempfile
@@ -12,6 +11,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from gpsguard.commands.argtypes import positive_float
+from gpsguard.commands.output import write_json
 from gpsguard_tools.demo import DEMO_MINUTES, DEMO_SEED, Outcome, run_demo
 
 
@@ -20,7 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="times faster than real time (default 10)")
     parser.add_argument("--out", type=Path, default=None,
                         help="folder for the fault log, config and plot (default: a new temp folder)")
-    parser.add_argument("--summary-json", type=Path, default=None, help="write the table as JSON")
+    parser.add_argument("--json-out", type=Path, default=None, metavar="PATH",
+                        help="write the table as JSON to PATH")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,9 +44,9 @@ def run(args: argparse.Namespace) -> int:
     if plot:
         print(f"plot of the first event: {plot}")
     print(f"fault log: {facts['fault_dir']}")
-    if args.summary_json:
-        args.summary_json.write_text(json.dumps(
-            {"attacks": [_json(o) for o in outcomes], "false_alarms": false_alarms}, indent=2) + "\n")
+    if args.json_out:
+        write_json(args.json_out, {"attacks": [_json(o) for o in outcomes],
+                                   "false_alarms": false_alarms})
     return 0
 
 

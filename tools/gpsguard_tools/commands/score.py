@@ -7,6 +7,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+from gpsguard.errors import BadInputError, NoInputError
 from gpsguard_tools.score import Capture, score
 
 
@@ -17,7 +18,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    result = score(Capture.read(*args.captures), json.loads(args.labels.read_text()))
+    for path in (*args.captures, args.labels):
+        if not path.is_file():
+            raise NoInputError(f"cannot read {path}: no such file")
+    try:
+        labels = json.loads(args.labels.read_text())
+    except (ValueError, OSError) as exc:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
+        raise BadInputError(f"{args.labels}: not a replay --labels-out file: {exc}") from None
+    result = score(Capture.read(*args.captures), labels)
     if args.json:
         print(json.dumps(dataclasses.asdict(result), indent=2))
         return 0

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from gpsguard.commands.argtypes import non_negative_int, positive_float, positive_int
+from gpsguard.errors import CannotCreateError
 from gpsguard_tools.progress import bar
 from gpsguard_tools.synth import PROFILES, synthesize_sessions
 
@@ -22,6 +23,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CannotCreateError(f"cannot create {args.out}: {exc.strerror or exc}") from None
     with bar(args.sessions, "synthesising", "session", args.quiet) as progress:
         written = synthesize_sessions(args.out, args.sessions, args.minutes, args.profile,
                                       args.seed, progress=lambda _: progress.update(1))
