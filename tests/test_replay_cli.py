@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from gpsguard.cli import main
-from gpsguard.errors import EX_NOINPUT, EX_UNAVAILABLE
+from gpsguard.errors import EX_DATAERR, EX_NOINPUT, EX_UNAVAILABLE
 from gpsguard_tools.replay_cli import ReplayArgumentError, parse_attack, plan_attacks
 from gpsguard_tools.synth import synthesize_drive
 
@@ -96,3 +96,15 @@ def test_a_can_bus_that_cannot_be_opened_is_one_line_with_a_hint_exit_69(tmp_pat
     (line,) = done.stderr.strip().splitlines()
     assert line.startswith("gpsguard replay: cannot open CAN socketcan/nocan7: ")
     assert "modprobe vcan && ip link add dev vcan0 type vcan" in line
+
+
+@pytest.mark.parametrize("content", [b"garbage line\n", b"garbage\x00\xff\n"], ids=["text", "binary"])
+def test_a_can_log_that_cannot_be_parsed_is_one_line_exit_65(tmp_path: Path, content: bytes) -> None:
+    log = tmp_path / "bad.log"
+    log.write_bytes(content)
+    done = subprocess.run([sys.executable, "-m", "gpsguard", "replay", str(log), "--nmea",
+                           str(FIXTURE / "rav4.nmea"), "--gps-pty", "--can-interface", "virtual"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == EX_DATAERR, done.stderr
+    (line,) = done.stderr.strip().splitlines()
+    assert line.startswith(f"gpsguard replay: {log}: not a CAN log python-can can read (")

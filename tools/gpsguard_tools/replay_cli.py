@@ -137,9 +137,13 @@ def log_events(log_path: Path, nmea_path: Path | None,
     """
     import heapq
 
-    frames = [Event(float(m.timestamp), 0, "can", m) for m in can.LogReader(str(log_path))]
+    try:
+        frames = [Event(float(m.timestamp), 0, "can", m) for m in can.LogReader(str(log_path))]
+    except (ValueError, can.CanError) as exc:  # a UnicodeDecodeError is a ValueError
+        raise BadInputError(f"{log_path}: not a CAN log python-can can read "
+                            f"({type(exc).__name__}: {exc})") from None
     if not frames:
-        raise ReplayArgumentError(f"{log_path}: no frames")
+        raise BadInputError(f"{log_path}: no frames")
     fixes = _nmea_fixes(nmea_path) if nmea_path else None
     specs: list[attacks.AttackSpec] = []
     nmea: list[tuple[float, bytes]] = []
@@ -159,7 +163,7 @@ def _nmea_fixes(path: Path) -> GpsTrack:
     epochs = [e for e in reader.feed(path.read_bytes(), 0.0) + reader.flush(1e9)
               if e.valid and e.lat_deg is not None and e.lon_deg is not None]
     if not epochs:
-        raise ReplayArgumentError(f"{path}: no valid NMEA fixes")
+        raise BadInputError(f"{path}: no valid NMEA fixes")
     t = []
     for e in epochs:
         day = e.utc_date or datetime(1970, 1, 1).date()
