@@ -330,7 +330,7 @@ where SOURCE_DIR holds the segment's arrays (`CAN_raw_can_t.npy`, ...; on the pr
   and share one time base with the NMEA's UTC: first frame {expected["frames"]["first_timestamp"]:.6f},
   last {expected["frames"]["last_timestamp"]:.6f}. A fix therefore sits where the logger received
   it relative to the CAN frames; the receiver's own latency is not removed.
-- **NMEA.** `gpsguard_tools.nmea_writer.format_rmc` / `format_gga` per fix with the fix's UTC (NMEA keeps 10 ms:
+- **NMEA.** `nmea_writer.format_rmc` / `format_gga` per fix with the fix's UTC (NMEA keeps 10 ms:
   the source's `…99` ms become whole tenths), latitude and longitude to 1e-6 minute (< 2 mm),
   speed (m/s → knots) and bearing. The data set has no satellite count or HDOP: HDOP is left empty,
   the satellite count (12) is a placeholder; GGA altitude is the fix's altitude.
