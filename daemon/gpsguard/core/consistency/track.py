@@ -1,0 +1,48 @@
+"""The latched track: where the car is, dead-reckoned with the monitor's own predictions.
+
+A track is dead-reckoned from the last clean fix. When the consistency check raises the
+alarm, the track restarts where the slow reference puts the car, dead-reckoned from the
+fix the firing horizon compared with (a drift has already moved the last clean fix); while
+latched, the monitor's reference keeps learning from displacements the per-epoch checks
+find clean (a held offset does not disturb them). The GPS agrees with the track within
+``clear_sigmas`` of its expected error — but at most ``clear_fraction`` of the largest
+disagreement seen while latched, and at least ``clear_sigmas`` × the fix noise (or the σ
+of the track's start); the monitor decides when that clears the alarm.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from gpsguard.core.consistency.models import ConsistencyConfig, ErrorModel
+
+
+@dataclass
+class LatchedTrack:
+    """Dead-reckoning from a fix with the monitor's own predictions."""
+
+    gps_east_m: float
+    gps_north_m: float
+    east_m: float = 0.0
+    north_m: float = 0.0
+    distance_m: float = 0.0
+    peak_residual_m: float = 0.0
+    base_sigma_m: float = 0.0
+    """σ of where the track started (0 at a fix; the slow reference's, after a drift)."""
+
+    def advance(self, predicted_en: tuple[float, float]) -> None:
+        self.east_m += predicted_en[0]
+        self.north_m += predicted_en[1]
+        self.distance_m += math.hypot(*predicted_en)
+
+    def agrees(self, east_m: float, north_m: float, model: ErrorModel,
+               config: ConsistencyConfig) -> tuple[bool, float, float]:
+        """(agrees, residual m, tolerance m) of a fix against the track."""
+        r = math.hypot(east_m - self.gps_east_m - self.east_m,
+                       north_m - self.gps_north_m - self.north_m)
+        self.peak_residual_m = max(self.peak_residual_m, r)
+        expected = config.clear_sigmas * model.track_sigma_m(self.distance_m)
+        floor = config.clear_sigmas * max(model.track_sigma_m(0.0), self.base_sigma_m)
+        tol = max(floor, min(expected, config.clear_fraction * self.peak_residual_m))
+        return r <= tol, r, tol
