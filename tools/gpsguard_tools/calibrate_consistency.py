@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -55,6 +54,8 @@ from gpsguard.core.consistency import (
     ErrorModel,
     HorizonLimits,
     OdometerModel,
+    Persistence,
+    cusum_step,
 )
 
 HORIZONS_S = (10.0, 60.0)
@@ -301,31 +302,23 @@ def leveled_along_z(z: NDArray[np.float64], t_s: NDArray[np.float64], mean_z2: f
 def persistent_along_z(s: ConsistencySamples, horizon_s: float,
                        model: OdometerModel, mean_z2: float = 0.0) -> NDArray[np.float64]:
     """One session's along-track z over one horizon (over its level, when ``mean_z2`` is
-    given), each the least over the last ``persist_s`` (what the check holds against its
-    threshold); 0 where not compared."""
-    sel = (s.horizon_s == horizon_s) & s.along()
+    given), each the least over the last ``persist_s`` as the check's ``Persistence``
+    holds it against its threshold (0 until a stretch that long); 0 where not compared."""
+    of_horizon = s.horizon_s == horizon_s
+    sel = of_horizon & s.along()
     if not sel.any():
         return np.zeros(0)
-    t = s.sample_t_s[sel]
     z = _calibrated_along_z(s, sel, model)
     if mean_z2 > 0.0:
-        z = leveled_along_z(z, t, mean_z2, max(HORIZONS_S))
-    if model.persist_s <= 0.0:
-        return z
-    out = np.zeros(z.size)
-    window: deque[int] = deque()  # indices of a rising minimum over the last persist_s
-    for i in range(z.size):
-        while window and z[window[-1]] >= z[i]:
-            window.pop()
-        window.append(i)
-        while t[window[0]] < t[i] - model.persist_s - 1e-6:
-            window.popleft()
-        # only once the comparisons span persist_s without a break longer than a fix or two
-        start = int(np.searchsorted(t, t[i] - model.persist_s - 1e-6))
-        spanned = t[i] - t[start] >= model.persist_s - 0.5 and (
-            i == start or float(np.max(np.diff(t[start:i + 1]))) <= 1.0)
-        out[i] = z[window[0]] if spanned else 0.0
-    return out
+        z = leveled_along_z(z, s.sample_t_s[sel], mean_z2, max(HORIZONS_S))
+    # every comparison of the horizon, as the check makes them: one not made is a 0
+    compared = s.along()[of_horizon]
+    every = np.zeros(compared.size)
+    every[compared] = z
+    persistence = Persistence(model.persist_s)
+    least = [persistence.update(float(t), float(x))
+             for t, x in zip(s.sample_t_s[of_horizon], every, strict=True)]
+    return np.array([x if x is not None else 0.0 for x in least])[compared]
 
 
 def horizon_limits(samples: Sequence[ConsistencySamples], model: ErrorModel,
@@ -370,7 +363,7 @@ def horizon_limits(samples: Sequence[ConsistencySamples], model: ErrorModel,
 def _cusum_max(z: NDArray[np.float64], slack: float) -> float:
     s, worst = 0.0, 0.0
     for x in z:
-        s = max(0.0, s + float(x) - slack)
+        s = cusum_step(s, float(x), slack)
         worst = max(worst, s)
     return worst
 
