@@ -10,7 +10,7 @@ an ``nn.Sequential`` in float32 under ``torch.no_grad()``, one window per call.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,13 +20,12 @@ from numpy.typing import NDArray
 from gpsguard.artifacts import bundled_path, load_calibration, load_consistency, load_model
 from gpsguard.core.align import GRID_DT_S, GRID_HZ, WINDOW_SAMPLES, interpolate_on_grid
 from gpsguard.core.detector import Calibration, Detector
+from gpsguard.core.epoch import PredictBody, run_epoch
 from gpsguard.core.monitor import GPSGUARD, GpsFix, Monitor
-from gpsguard.core.motion import MotionFrontEnd
+from gpsguard.core.motion import EpochMotion, MotionFrontEnd
 from gpsguard.core.predictor import MlpPredictor
 from gpsguard_tools.drive import Drive
 from gpsguard_tools.prepare import EPOCH_S, KMH_TO_MPS, MAX_SENSOR_GAP_S, epoch_fixes, prepare_drive
-
-PredictBody = Callable[[NDArray[np.float64]], NDArray[np.float64]]
 
 TORCH_TOLERANCE_M = 1e-4
 """float32 against float64 inference: the two predictors must agree to a tenth of a mm."""
@@ -79,17 +78,20 @@ def _monitor(calibration: Calibration) -> Monitor:
     return Monitor(Detector(calibration), config=GPSGUARD, consistency=consistency)
 
 
+def _motions(inputs: StreamInputs) -> Iterator[tuple[int, EpochMotion | None]]:
+    """The front end over ``inputs``, epoch by epoch (None: a stale CAN signal)."""
+    front_end = MotionFrontEnd()
+    for k in range(inputs.n_epochs):
+        yield k, (front_end.process(inputs.speed_mps[k], inputs.yaw_rate_rps[k])
+                  if inputs.valid[k] else None)
+
+
 def stream(inputs: StreamInputs, predict_body: PredictBody, calibration: Calibration) -> int:
     """The daemon's per-epoch loop over ``inputs``; returns the number of flagged epochs."""
-    front_end = MotionFrontEnd()
     monitor = _monitor(calibration)
     flagged = 0
-    for k in range(inputs.n_epochs):
-        if not inputs.valid[k]:
-            monitor.sensors_lost()
-            continue
-        motion = front_end.process(inputs.speed_mps[k], inputs.yaw_rate_rps[k])
-        verdict = monitor.update(motion, predict_body(motion.features), inputs.fixes[k])
+    for k, motion in _motions(inputs):
+        verdict = run_epoch(monitor, motion, predict_body, inputs.fixes[k])
         if verdict is not None and verdict.anomalous:
             flagged += 1
     return flagged
@@ -169,21 +171,30 @@ def stage_costs(inputs: StreamInputs, mlp: MlpPredictor, torch_mlp: TorchWindowP
     Both predictors run on every window; the monitor gets the numpy prediction.
     """
     clock = time.perf_counter
-    front_end = MotionFrontEnd()
     monitor = _monitor(calibration)
     totals = np.zeros(4)
-    k_valid = np.flatnonzero(inputs.valid)
-    for k in k_valid:
+
+    def predict_body(features: NDArray[np.float64]) -> NDArray[np.float64]:
         t0 = clock()
-        motion = front_end.process(inputs.speed_mps[k], inputs.yaw_rate_rps[k])
+        torch_mlp.predict_body(features)
         t1 = clock()
-        torch_mlp.predict_body(motion.features)
+        body = mlp.predict_body(features)
+        totals[1:3] += (t1 - t0, clock() - t1)
+        return body
+
+    valid = 0
+    t0 = clock()
+    for k, motion in _motions(inputs):  # the front end runs as the loop asks for the epoch
+        t1 = clock()
+        predicted = totals[1] + totals[2]
+        run_epoch(monitor, motion, predict_body, inputs.fixes[k])
         t2 = clock()
-        body = mlp.predict_body(motion.features)
-        t3 = clock()
-        monitor.update(motion, body, inputs.fixes[k])
-        totals += (t1 - t0, t2 - t1, t3 - t2, clock() - t3)
-    per_epoch = 1e6 * totals / max(1, k_valid.size)
+        if motion is not None:
+            valid += 1
+            totals[0] += t1 - t0
+            totals[3] += (t2 - t1) - (totals[1] + totals[2] - predicted)
+        t0 = clock()
+    per_epoch = 1e6 * totals / max(1, valid)
     return dict(zip(("front_end_us", "mlp_torch_us", "mlp_numpy_us", "monitor_us"),
                     (float(x) for x in per_epoch), strict=True))
 
@@ -231,20 +242,15 @@ def heap_growth_kib(inputs: StreamInputs, mlp: MlpPredictor, calibration: Calibr
     what the core keeps per epoch, times the epochs (0 when it keeps nothing)."""
     import tracemalloc
 
-    front_end = MotionFrontEnd()
     monitor = _monitor(calibration)
     tenth = inputs.n_epochs // 10
     tracemalloc.start(1)
     first = tracemalloc.get_traced_memory()[0]
     try:
-        for k in range(inputs.n_epochs):
+        for k, motion in _motions(inputs):
             if k == tenth:
                 first = tracemalloc.get_traced_memory()[0]
-            if not inputs.valid[k]:
-                monitor.sensors_lost()
-                continue
-            motion = front_end.process(inputs.speed_mps[k], inputs.yaw_rate_rps[k])
-            monitor.update(motion, mlp.predict_body(motion.features), inputs.fixes[k])
+            run_epoch(monitor, motion, mlp.predict_body, inputs.fixes[k])
         return (tracemalloc.get_traced_memory()[0] - first) / 1024.0
     finally:
         tracemalloc.stop()

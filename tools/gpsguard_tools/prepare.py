@@ -13,12 +13,12 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from gpsguard.core.align import GRID_DT_S, WINDOW_SAMPLES, interpolate_on_grid
+from gpsguard.core.epoch import EpochMonitor, replayed, run_epoch
 from gpsguard.core.geo import LocalFrame
 from gpsguard.core.monitor import GpsFix, Verdict
 from gpsguard.core.motion import EpochMotion, FrontEndConfig, MotionFrontEnd
@@ -29,15 +29,6 @@ EPOCH_S = WINDOW_SAMPLES * GRID_DT_S
 KMH_TO_MPS = 1.0 / 3.6
 MAX_SENSOR_GAP_S = 0.25
 """A CAN signal silent for longer than this makes its grid samples invalid."""
-
-
-class EpochMonitor(Protocol):
-    """The monitor interface every detector row implements (``core.monitor.Monitor``)."""
-
-    def update(self, motion: EpochMotion, body_disp_m: NDArray[np.float64],
-               fix: GpsFix | None) -> Verdict | None: ...
-
-    def sensors_lost(self) -> None: ...
 
 
 @dataclass
@@ -141,13 +132,15 @@ class RunResult:
 def monitor_verdicts(monitor: EpochMonitor, prepared: PreparedDrive,
                      bodies: list[NDArray[np.float64] | None],
                      fixes: list[GpsFix | None]) -> Iterator[tuple[int, EpochMotion, Verdict]]:
-    """Feed every epoch to ``monitor``; yields (epoch index, motion, verdict) per verdict."""
-    for k, (motion, body, fix) in enumerate(zip(prepared.motions, bodies, fixes, strict=True)):
-        if motion is None or body is None:
-            monitor.sensors_lost()
-            continue
-        verdict = monitor.update(motion, body, fix)
-        if verdict is not None:
+    """Feed every epoch to ``monitor`` (``run_epoch``, with the drive's batch prediction
+    ``bodies``); yields (epoch index, motion, verdict) per verdict."""
+    if len(bodies) != len(prepared.motions):
+        raise ValueError(f"{prepared.name}: {len(bodies)} predictions for "
+                         f"{len(prepared.motions)} epochs")
+    predict_body = replayed(bodies)
+    for k, (motion, fix) in enumerate(zip(prepared.motions, fixes, strict=True)):
+        verdict = run_epoch(monitor, motion, predict_body, fix)
+        if verdict is not None and motion is not None:
             yield k, motion, verdict
 
 

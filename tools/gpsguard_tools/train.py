@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from gpsguard.core.consistency import ConsistencyCalibration, ConsistencyConfig
 from gpsguard.core.detector import Calibration, Detector
+from gpsguard.core.epoch import replayed, run_epoch
 from gpsguard.core.monitor import Monitor, MonitorConfig
 from gpsguard.core.predictor import LAYER_SIZES, DeadReckoningPredictor, MlpPredictor
 from gpsguard_tools.prepare import PreparedDrive, epoch_fixes, predict_bodies
@@ -92,16 +93,16 @@ def _drive_windows(drive: PreparedDrive,
     fixes = epoch_fixes(drive, drive.gps_east_m, drive.gps_north_m)
     bodies = predict_bodies(drive, dr)
     monitor = observing_monitor()
+    predict_body = replayed(bodies)
     xs, ys = [], []
     previous = None
-    for motion, body, fix in zip(drive.motions, bodies, fixes, strict=True):
-        if motion is None or body is None:
-            monitor.sensors_lost()
-            previous = None
-            continue
+    for motion, fix in zip(drive.motions, fixes, strict=True):
         heading = monitor.reference.heading_rad
         known = monitor.reference.heading_known
-        monitor.update(motion, body, fix)
+        run_epoch(monitor, motion, predict_body, fix)
+        if motion is None:
+            previous = None
+            continue
         if fix is not None and previous is not None and known and motion.n_windows == 1:
             de, dn = fix.east_m - previous.east_m, fix.north_m - previous.north_m
             c, s = math.cos(heading), math.sin(heading)

@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass
 
 from gpsguard.core.align import GRID_DT_S, WINDOW_SAMPLES
+from gpsguard.core.epoch import run_epoch
 from gpsguard.core.geo import LocalFrame
 from gpsguard.core.monitor import GpsFix, Monitor, Verdict
 from gpsguard.core.motion import MotionFrontEnd
@@ -157,13 +158,11 @@ class LivePipeline:
             grid = [t0 + (i + 0.5) * (step / WINDOW_SAMPLES) for i in range(WINDOW_SAMPLES)]
             speed, ok_v = self.speed.sample(grid)
             yaw, ok_w = self.yaw_rate.sample(grid)
-            if not (ok_v.all() and ok_w.all()):
-                self.monitor.sensors_lost()
-                stale = True
-                continue
-            motion = self.front_end.process(speed, yaw)
-            body = self.predictor.predict_body(motion.features)
-            verdict = self.monitor.update(motion, body, fix if j == steps - 1 else None)
+            fresh = bool(ok_v.all() and ok_w.all())
+            stale = stale or not fresh
+            motion = self.front_end.process(speed, yaw) if fresh else None
+            verdict = run_epoch(self.monitor, motion, self.predictor.predict_body,
+                                fix if j == steps - 1 else None)
         return EpochResult(end, verdict, stale)
 
     def _fix(self, epoch: GpsEpoch, t_fix: float) -> GpsFix | None:
