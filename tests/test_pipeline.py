@@ -101,3 +101,22 @@ def test_a_verdict_evolved_is_the_verdict_replace_gives() -> None:
     assert set(changes) <= {f.name for f in fields(Verdict)}
     got, want = _evolve(base, **changes), replace(base, **changes)
     assert got == want and got.alarm == want.alarm and base.latched is AttackType.NONE
+
+
+def test_the_monitor_factory_builds_each_mode_and_refuses_an_unknown_one() -> None:
+    from gpsguard.core.build import MODES, build_monitor, paper_calibration
+
+    model = load_model(bundled_path("model.npz"))
+    calibration = load_calibration(bundled_path("calibration.json"), model)
+    consistency = load_consistency(bundled_path("calibration.json"), model)
+    built = {mode: build_monitor(calibration, mode, consistency) for mode in MODES}
+    assert built["gpsguard"].consistency is not None
+    assert built["observing"].consistency is not None
+    assert all(built[m].consistency is None for m in ("gpsguard-epoch", "static-only", "paper"))
+    assert not built["static-only"].detector.adaptive
+    assert built["paper"].detector.paper_types
+    assert paper_calibration(calibration).step_revert_s == 0.0
+    with pytest.raises(ValueError, match="needs the calibration's 'consistency' section"):
+        build_monitor(calibration, "gpsguard")
+    with pytest.raises(ValueError, match="unknown monitor mode 'latched'"):
+        build_monitor(calibration, "latched")

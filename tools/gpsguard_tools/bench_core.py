@@ -19,9 +19,10 @@ from numpy.typing import NDArray
 
 from gpsguard.artifacts import bundled_path, load_calibration, load_consistency, load_model
 from gpsguard.core.align import GRID_DT_S, GRID_HZ, WINDOW_SAMPLES, interpolate_on_grid
-from gpsguard.core.detector import Calibration, Detector
+from gpsguard.core.build import build_monitor
+from gpsguard.core.detector import Calibration
 from gpsguard.core.epoch import PredictBody, run_epoch
-from gpsguard.core.monitor import GPSGUARD, GpsFix, Monitor
+from gpsguard.core.monitor import GpsFix, Monitor
 from gpsguard.core.motion import EpochMotion, MotionFrontEnd
 from gpsguard.core.predictor import MlpPredictor
 from gpsguard_tools.drive import Drive
@@ -69,13 +70,11 @@ def stream_inputs(drive: Drive) -> StreamInputs:
 
 
 def _monitor(calibration: Calibration) -> Monitor:
-    """The daemon's default monitor on ``calibration`` (the bundled MLP section's
-    consistency limits when the default checks consistency)."""
-    consistency = None
-    if GPSGUARD.consistency is not None:
-        path = bundled_path("calibration.json")
-        consistency = load_consistency(path, load_model(bundled_path("model.npz")))
-    return Monitor(Detector(calibration), config=GPSGUARD, consistency=consistency)
+    """The daemon's monitor on ``calibration``, with the bundled MLP section's consistency
+    limits."""
+    consistency = load_consistency(bundled_path("calibration.json"),
+                                   load_model(bundled_path("model.npz")))
+    return build_monitor(calibration, "gpsguard", consistency)
 
 
 def _motions(inputs: StreamInputs) -> Iterator[tuple[int, EpochMotion | None]]:

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from gpsguard.core.build import build_monitor, observing_thresholds
 from gpsguard.core.detector import AdaptiveDbscan, AttackType, Calibration
 from gpsguard.core.monitor import GpsFix
 from gpsguard.core.predictor import Predictor
@@ -48,7 +49,6 @@ from gpsguard_tools.prepare import (
     monitor_verdicts,
     predict_bodies,
 )
-from gpsguard_tools.train import observing_monitor
 
 MIN_MARGIN = 1.2
 MARGIN_SAFETY = 1.1
@@ -141,7 +141,8 @@ def clean_errors(drive: PreparedDrive, predictor: Predictor,
     the offset of a position step held there (``step_offsets``), taken off those fixes, as
     the daemon's horizons take it off (the consistency residuals without the multipath).
     ``receiver``: (``reference_noise_m``, ``reference_wander_m2_s``), as ``receiver_error``."""
-    monitor = observing_monitor(observing_calibration(), reference_baseline_m, receiver)
+    monitor = build_monitor(observing_thresholds(reference_baseline_m, receiver), "observing",
+                            observing_calibration())
     fixes = epoch_fixes(drive, drive.gps_east_m, drive.gps_north_m)
     for k, (de, dn) in (held or {}).items():
         f = fixes[k]

@@ -18,7 +18,7 @@ import os
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,8 +34,7 @@ from gpsguard.artifacts import (
     load_consistency,
     load_model,
 )
-from gpsguard.core.detector import Detector
-from gpsguard.core.monitor import GPSGUARD_EPOCH, GPSGUARD_LATCHED, PAPER, Monitor
+from gpsguard.core.build import build_monitor, paper_calibration
 from gpsguard.core.predictor import DeadReckoningPredictor, Predictor
 from gpsguard_tools import attacks, hdd
 from gpsguard_tools.metrics import alarm_onsets, run_metrics
@@ -94,10 +93,7 @@ class Rows:
         self.cal_dr = load_calibration(setup.calibration_path, self.dr)
         self.consistency_mlp = load_consistency(setup.calibration_path, self.mlp)
         # the method as published has no standstill check, no summed learning, no step hold
-        self.cal_paper = replace(self.cal_mlp, standstill_threshold_m=math.inf,
-                                 standstill_motion_threshold_m=math.inf,
-                                 reference_baseline_m=0.0, step_revert_s=0.0,
-                                 reference_noise_m=0.0, reference_wander_m2_s=0.0)
+        self.cal_paper = paper_calibration(self.cal_mlp)
         self.gps_noise_m = float(load_calibration_document(setup.calibration_path)
                                  .get("gps_noise_m", 0.05))
 
@@ -117,16 +113,13 @@ class Rows:
         from gpsguard_tools.baselines import chi2_gate_monitor
 
         return {
-            "gpsguard": ("mlp", lambda: Monitor(Detector(self.cal_mlp), config=GPSGUARD_LATCHED,
-                                                consistency=self.consistency_mlp)),
-            "gpsguard-epoch": ("mlp", lambda: Monitor(Detector(self.cal_mlp),
-                                                      config=GPSGUARD_EPOCH)),
-            "paper": ("mlp", lambda: Monitor(Detector(self.cal_paper, paper_types=True),
-                                             config=PAPER)),
-            "static-only": ("mlp", lambda: Monitor(Detector(self.cal_mlp, adaptive=False),
-                                                   config=GPSGUARD_EPOCH)),
-            "dead-reckoning": ("dead-reckoning", lambda: Monitor(Detector(self.cal_dr),
-                                                                 config=GPSGUARD_EPOCH)),
+            "gpsguard": ("mlp", lambda: build_monitor(self.cal_mlp, "gpsguard",
+                                                      self.consistency_mlp)),
+            "gpsguard-epoch": ("mlp", lambda: build_monitor(self.cal_mlp, "gpsguard-epoch")),
+            "paper": ("mlp", lambda: build_monitor(self.cal_paper, "paper")),
+            "static-only": ("mlp", lambda: build_monitor(self.cal_mlp, "static-only")),
+            "dead-reckoning": ("dead-reckoning",
+                               lambda: build_monitor(self.cal_dr, "gpsguard-epoch")),
             "chi2-gate": ("dead-reckoning", lambda: chi2_gate_monitor(self.gps_noise_m)),
         }
 

@@ -22,10 +22,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gpsguard.core.consistency import ConsistencyCalibration, ConsistencyConfig
-from gpsguard.core.detector import Calibration, Detector
+from gpsguard.core.build import build_monitor, observing_thresholds
 from gpsguard.core.epoch import replayed, run_epoch
-from gpsguard.core.monitor import Monitor, MonitorConfig
 from gpsguard.core.predictor import LAYER_SIZES, DeadReckoningPredictor, MlpPredictor
 from gpsguard_tools.prepare import PreparedDrive, epoch_fixes, predict_bodies
 
@@ -54,22 +52,6 @@ class TrainingResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def observing_monitor(consistency: ConsistencyCalibration | None = None,
-                      reference_baseline_m: float = 0.0,
-                      receiver: tuple[float, float] = (0.0, 0.0)) -> Monitor:
-    """A monitor that never flags (so it learns its reference from every epoch); with
-    ``consistency`` (thresholds at infinity) it also measures the consistency residuals.
-    ``reference_baseline_m``: as ``Calibration.reference_baseline_m``; ``receiver``: its
-    ``reference_noise_m`` and ``reference_wander_m2_s``."""
-    inf = math.inf
-    config = MonitorConfig(consistency=ConsistencyConfig()) if consistency else None
-    return Monitor(Detector(Calibration(inf, inf, 0.0, 1.0, 2,
-                                        reference_baseline_m=reference_baseline_m,
-                                        reference_noise_m=receiver[0],
-                                        reference_wander_m2_s=receiver[1]),
-                            adaptive=False), config=config, consistency=consistency)
-
-
 def collect_windows(drives: Sequence[PreparedDrive], limit: int = DEFAULT_SAMPLES) -> TrainingSet:
     """Windows and body-frame GPS targets from clean drives, in drive order, up to ``limit``."""
     inputs, targets, names = [], [], []
@@ -92,7 +74,7 @@ def _drive_windows(drive: PreparedDrive,
                    dr: DeadReckoningPredictor) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     fixes = epoch_fixes(drive, drive.gps_east_m, drive.gps_north_m)
     bodies = predict_bodies(drive, dr)
-    monitor = observing_monitor()
+    monitor = build_monitor(observing_thresholds(), "observing")
     predict_body = replayed(bodies)
     xs, ys = [], []
     previous = None
