@@ -21,6 +21,7 @@ from gpsguard.core.consistency import (
     HorizonLimits,
     OdometerModel,
     OdometerScale,
+    Persistence,
 )
 from gpsguard.core.detector import AttackType, Detector
 from gpsguard.core.monitor import GPSGUARD_LATCHED, GpsFix, Monitor
@@ -233,6 +234,19 @@ def test_the_calibration_replays_the_level_as_the_check_runs_it() -> None:
         assert np.ptp(judged / calibrated) > 0.1  # the level did move
         np.testing.assert_allclose(leveled_along_z(calibrated, times, 0.25, 60.0), judged,
                                    rtol=1e-9)
+
+
+def test_a_test_persists_once_every_value_since_one_persist_s_old_is_over() -> None:
+    """The least value since the newest one at least persist_s old: over a threshold
+    exactly when the test has been over it that long, comparisons missing or not."""
+    p = Persistence(3.0)
+    values = [(0.0, 5.0), (1.0, 4.0), (2.0, 6.0), (3.0, 7.0), (4.0, 1.0), (5.0, 9.0),
+              (6.0, 8.0), (7.0, 8.0), (8.0, 8.0), (12.0, 2.0)]
+    got = [p.update(t, v) for t, v in values]
+    assert got == [None, None, None, 4.0, 1.0, 1.0, 1.0, 1.0, 8.0, 2.0]
+    p.clear()
+    assert p.update(13.0, 9.0) is None
+    assert Persistence(0.0).update(0.0, 3.0) == 3.0
 
 
 def test_the_persistent_z_is_the_least_over_persist_s() -> None:
