@@ -112,3 +112,14 @@ def test_an_epoch_is_judged_at_once_when_the_newest_frames_are_within_the_hold()
     p.utc = type(p.utc)()
     placed = p.place(epoch(1_700_000_000.0 + 1.006, 37.4, -122.0, 1.006))
     assert not p.can_ready(placed)
+
+
+def test_a_single_fix_is_placed_exactly_as_the_array_path_places_it() -> None:
+    rng = np.random.default_rng(3)
+    for lat0, lon0 in ((37.0, -122.0), (-33.9, 151.2), (64.1, -21.9), (0.0, 179.9)):
+        frame = LocalFrame(lat0, lon0)
+        lat = lat0 + rng.uniform(-0.4, 0.4, 200)
+        lon = lon0 + rng.uniform(-0.4, 0.4, 200)
+        east, north = frame.to_east_north(lat, lon)
+        for i in range(lat.size):
+            assert frame.point_to_east_north(float(lat[i]), float(lon[i])) == (east[i], north[i])

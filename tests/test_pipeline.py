@@ -87,6 +87,44 @@ def test_short_end_to_end_evaluate_writes_the_report(tmp_path: Path) -> None:
     assert (out / "roc.png").stat().st_size > 10_000
 
 
+def test_one_window_is_rotated_as_the_array_path_rotates_it() -> None:
+    rng = np.random.default_rng(5)
+    ref = OdometryReference(ReferenceConfig())
+    for _ in range(2000):
+        ref.heading_rad, ref.scale = rng.uniform(-np.pi, np.pi), rng.uniform(0.95, 1.05)
+        heading = rng.uniform(-0.5, 0.5, 1)
+        body = rng.uniform(-3.0, 3.0, (1, 2))
+        one = ref.predict_en(heading, body)
+        # the same window as the first of two, the second contributing nothing
+        two = ref.predict_en(np.array([heading[0], 0.0]), np.vstack([body, [[0.0, 0.0]]]))
+        assert one == pytest.approx(two, abs=1e-12)
+
+
+def test_one_window_front_end_is_the_array_front_end() -> None:
+    from gpsguard.core.motion import MotionFrontEnd, _motion_from_samples
+
+    rng = np.random.default_rng(9)
+    fast, slow = MotionFrontEnd(), MotionFrontEnd()
+    for i in range(3000):
+        standing = i % 7 == 0
+        speed = np.zeros(10) if standing else rng.uniform(0.0, 35.0, 10)
+        yaw = rng.normal(0.0, 0.2, 10) * rng.choice([1e-3, 1.0, 3.0])
+        got = fast.process(speed, yaw)
+        # the array path, with the same bias learning
+        if standing:
+            slow._learn_bias(float(yaw.mean()))
+            want = _motion_from_samples(speed, np.zeros(10), True)
+        else:
+            want = _motion_from_samples(speed, yaw - slow.gyro_bias_rps, False)
+        assert fast.gyro_bias_rps == pytest.approx(slow.gyro_bias_rps, rel=1e-12, abs=1e-15)
+        assert got.stationary == want.stationary and got.duration_s == want.duration_s
+        np.testing.assert_allclose(got.features, want.features, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(got.window_heading_rad, want.window_heading_rad)
+        assert got.heading_change_rad == pytest.approx(want.heading_change_rad, rel=1e-12,
+                                                       abs=1e-15)
+        assert got.speed_mps == pytest.approx(want.speed_mps, rel=1e-12, abs=1e-15)
+
+
 def test_a_verdict_evolved_is_the_verdict_replace_gives() -> None:
     from dataclasses import fields
 

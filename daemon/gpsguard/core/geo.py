@@ -7,6 +7,7 @@ covers between two GPS epochs.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -49,6 +50,13 @@ class LocalFrame:
         cos_lat0 = self._cos_lat0
         east = EARTH_RADIUS_M * cos_lat0 * np.radians(lon - self.origin_lon_deg)
         north = EARTH_RADIUS_M * np.radians(lat - self.origin_lat_deg)
+        return east, north
+
+    def point_to_east_north(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        """``to_east_north`` of one point, in plain floats (the same arithmetic, the same
+        result; numpy's per-call cost on a scalar is many times the arithmetic)."""
+        east = EARTH_RADIUS_M * self._cos_lat0 * math.radians(lon_deg - self.origin_lon_deg)
+        north = EARTH_RADIUS_M * math.radians(lat_deg - self.origin_lat_deg)
         return east, north
 
     def to_lat_lon(self, east_m: ArrayLike,

@@ -12,6 +12,7 @@ does not turn), which is also when the heading is frozen.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,6 +70,8 @@ class MotionFrontEnd:
         if n == 0 or n % WINDOW_SAMPLES or yaw_rate_rps.size != n:
             raise ValueError(f"an epoch needs a multiple of {WINDOW_SAMPLES} samples of both "
                              f"signals, got {n} speed and {yaw_rate_rps.size} yaw rate")
+        if n == WINDOW_SAMPLES:
+            return self._one_window(speed_mps.tolist(), yaw_rate_rps.tolist())
         stationary = bool((speed_mps <= 0.0).all())
         if stationary:
             self._learn_bias(float(yaw_rate_rps.mean()))
@@ -77,11 +80,43 @@ class MotionFrontEnd:
             rate = yaw_rate_rps - self.gyro_bias_rps
         return _motion_from_samples(speed_mps, rate, stationary)
 
+    def _one_window(self, speed: list[float], yaw_rate: list[float]) -> EpochMotion:
+        """``process`` for one window (every 10 Hz epoch) on floats: the same operations in
+        the same order as the array path — numpy sums 10 values pairwise (``_sum10``) and
+        accumulates a cumulative sum in order — so the same values; on 10 samples numpy's
+        per-call cost was most of the front end's time (``tests/test_pipeline.py``)."""
+        stationary = all(v <= 0.0 for v in speed)
+        if stationary:
+            self._learn_bias(_sum10(yaw_rate) / WINDOW_SAMPLES)
+            step = [0.0] * WINDOW_SAMPLES
+        else:
+            bias = self.gyro_bias_rps
+            step = [(w - bias) * GRID_DT_S for w in yaw_rate]
+        features: list[float] = []
+        heading = 0.0
+        for v, d in zip(speed, step, strict=True):
+            heading += d
+            psi = heading - 0.5 * d  # the sample's heading: the steps before it, half its own
+            features += (v, math.cos(psi), math.sin(psi), GRID_DT_S)
+        return EpochMotion(
+            features=np.array(features).reshape(1, WINDOW_SAMPLES * FEATURES_PER_SAMPLE),
+            window_heading_rad=np.zeros(1),
+            heading_change_rad=_sum10(step),
+            speed_mps=_sum10(speed) / WINDOW_SAMPLES,
+            duration_s=WINDOW_SAMPLES * GRID_DT_S,
+            stationary=stationary,
+        )
+
     def _learn_bias(self, mean_rate_rps: float) -> None:
         cfg = self.config
         self.gyro_bias_rps += cfg.bias_gain * (mean_rate_rps - self.gyro_bias_rps)
         self.gyro_bias_rps = float(np.clip(self.gyro_bias_rps, -cfg.max_bias_rps,
                                            cfg.max_bias_rps))
+
+
+def _sum10(x: list[float]) -> float:
+    """``np.sum`` of 10 floats, in numpy's order: pairwise over 8 partial sums, then the rest."""
+    return (((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))) + x[8] + x[9]
 
 
 def _motion_from_samples(speed_mps: NDArray[np.float64], rate_rps: NDArray[np.float64],

@@ -111,6 +111,13 @@ class OdometryReference:
     def predict_en(self, window_heading_rad: NDArray[np.float64],
                    body_disp_m: NDArray[np.float64]) -> tuple[float, float]:
         """East/north displacement for windows starting at ψ + ``window_heading_rad``."""
+        if body_disp_m.shape[0] == 1:
+            # one window (every 10 Hz epoch): the same arithmetic on floats, without numpy's
+            # per-call cost (math.cos/sin and numpy's agree bit for bit here; a test checks)
+            psi1 = self.heading_rad + float(window_heading_rad[0])
+            c1, s1 = math.cos(psi1), math.sin(psi1)
+            x, y = float(body_disp_m[0, 0]), float(body_disp_m[0, 1])
+            return self.scale * (c1 * x - s1 * y), self.scale * (s1 * x + c1 * y)
         psi = self.heading_rad + window_heading_rad
         c, s = np.cos(psi), np.sin(psi)
         east = float((c * body_disp_m[:, 0] - s * body_disp_m[:, 1]).sum())

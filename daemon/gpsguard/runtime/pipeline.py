@@ -171,9 +171,9 @@ class LivePipeline:
         if self.frame is None or _far(self.frame, epoch.lat_deg, epoch.lon_deg):
             self.frame = LocalFrame(epoch.lat_deg, epoch.lon_deg)
             self.monitor.restart_gps()  # a new frame: no displacement across it
-        east, north = self.frame.to_east_north(epoch.lat_deg, epoch.lon_deg)
+        east, north = self.frame.point_to_east_north(epoch.lat_deg, epoch.lon_deg)
         # speed is derived from the fixes, as in calibration (HDD has no Doppler speed)
-        return GpsFix(t_fix, float(east), float(north))
+        return GpsFix(t_fix, east, north)
 
 
 def _far(frame: LocalFrame, lat_deg: float, lon_deg: float) -> bool:
