@@ -205,7 +205,7 @@ def test_a_quiet_receiver_gets_its_own_along_track_level() -> None:
     leveled = monitor(mean_z2=0.25)
     verdicts = straight_drive(leveled, 700.0, step)
     assert leveled.consistency is not None
-    assert all(0.3 <= lv.level < 0.4 for lv in leveled.consistency.along.levels)
+    assert all(0.3 <= lv.level < 0.4 for lv in leveled.consistency.levels)
     alarms = [v for v in verdicts if v.alarm]
     assert alarms and onset < alarms[0].t_s < onset + 10.0
     assert alarms[0].consistency_test == "along-track"

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from gpsguard.core.consistency.along import AlongTrack, OdometerScale
+from gpsguard.core.consistency.along import AlongLevel, AlongTrack, OdometerScale
 from gpsguard.core.consistency.horizons import (
     Anchor,
     Anchors,
@@ -130,6 +130,11 @@ class ConsistencyCheck:
     @property
     def odometer(self) -> OdometerScale:
         return self.along.odometer
+
+    @property
+    def levels(self) -> list[AlongLevel]:
+        """Every horizon's along-track level (``AlongTrack.levels``)."""
+        return self.along.levels
 
     @property
     def warming_up(self) -> bool:
