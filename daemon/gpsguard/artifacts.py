@@ -19,14 +19,15 @@ from typing import Any
 
 import numpy as np
 
+from gpsguard.core.build import build_monitor
 from gpsguard.core.consistency import (
     ConsistencyCalibration,
     ErrorModel,
     HorizonLimits,
     OdometerModel,
 )
-from gpsguard.core.detector import Calibration, Detector
-from gpsguard.core.monitor import GPSGUARD, Monitor, MonitorConfig
+from gpsguard.core.detector import Calibration
+from gpsguard.core.monitor import Monitor
 from gpsguard.core.predictor import DeadReckoningPredictor, MlpPredictor, ModelFileError, Predictor
 from gpsguard.errors import BadInputError
 
@@ -275,13 +276,11 @@ def _number(section: dict[str, Any], key: str, where: str, positive: bool = Fals
     return float(value)
 
 
-def gpsguard_monitor(path: str | Path, predictor: Predictor,
-                     config: MonitorConfig = GPSGUARD) -> Monitor:
-    """A gpsguard monitor (default ``GPSGUARD``) for ``predictor`` from a calibration file:
-    the detector's section and, when ``config`` checks consistency, its consistency section."""
-    consistency = load_consistency(path, predictor) if config.consistency is not None else None
-    return Monitor(Detector(load_calibration(path, predictor)), config=config,
-                   consistency=consistency)
+def gpsguard_monitor(path: str | Path, predictor: Predictor, mode: str = "gpsguard") -> Monitor:
+    """A monitor of ``mode`` (``core.build``) for ``predictor`` from a calibration file: the
+    detector's section and, for the ``gpsguard`` mode, its consistency section."""
+    consistency = load_consistency(path, predictor) if mode == "gpsguard" else None
+    return build_monitor(load_calibration(path, predictor), mode, consistency)
 
 
 def file_sha256(path: str | Path) -> str:

@@ -17,7 +17,6 @@ from pathlib import Path
 import numpy as np
 
 from gpsguard.artifacts import bundled_path, gpsguard_monitor, load_model
-from gpsguard.core.monitor import GPSGUARD_EPOCH, GPSGUARD_LATCHED
 from gpsguard_tools import attacks
 from gpsguard_tools.evaluate import attack_track
 from gpsguard_tools.plots import _pyplot
@@ -42,9 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     bodies = predict_bodies(drive, model)
     calibration = bundled_path("calibration.json")
     rows = {}
-    for name, config in (("per-epoch (gpsguard-epoch)", GPSGUARD_EPOCH),
-                         ("latched (gpsguard)", GPSGUARD_LATCHED)):
-        monitor = gpsguard_monitor(calibration, model, config)
+    for name, mode in (("per-epoch (gpsguard-epoch)", "gpsguard-epoch"),
+                       ("latched (gpsguard)", "gpsguard")):
+        monitor = gpsguard_monitor(calibration, model, mode)
         out = []
         for _, _, v in monitor_verdicts(monitor, drive, bodies, fixes):
             per_horizon = {}
@@ -53,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
                                for h in monitor.last_consistency.horizons}
             out.append((v.t_s - spec.onset_s, v.displacement_error_m, v.alarm, per_horizon))
         rows[name] = out
-    cal = gpsguard_monitor(calibration, model, GPSGUARD_EPOCH).detector.calibration
+    cal = gpsguard_monitor(calibration, model, "gpsguard-epoch").detector.calibration
     _plot(rows, cal.mu0_m + cal.epsilon_sigmas * cal.sigma0_m, cal.displacement_threshold_m,
           spec, args.out)
     print(f"wrote {args.out}")

@@ -15,8 +15,8 @@ from pathlib import Path
 import can
 
 from gpsguard.config import Config
-from gpsguard.core.detector import Detector
-from gpsguard.core.monitor import GPSGUARD, PAPER, Monitor
+from gpsguard.core.build import build_monitor
+from gpsguard.core.monitor import Monitor
 from gpsguard.core.predictor import MlpPredictor
 from gpsguard.faultlog import new_event_id
 from gpsguard.frames import FrameCodec
@@ -42,11 +42,8 @@ def detector_parts(config: Config) -> tuple[MlpPredictor, Monitor, Path]:
     ``load_config`` loaded."""
     artifacts = config.loaded
     calibration_path = Path(config.detector.calibration)
-    if config.detector.mode == "paper":
-        monitor = Monitor(Detector(artifacts.calibration, paper_types=True), config=PAPER)
-    else:
-        monitor = Monitor(Detector(artifacts.calibration), config=GPSGUARD,
-                          consistency=artifacts.consistency)
+    mode = "paper" if config.detector.mode == "paper" else "gpsguard"
+    monitor = build_monitor(artifacts.calibration, mode, artifacts.consistency)
     return artifacts.model, monitor, calibration_path
 
 
