@@ -19,6 +19,7 @@ afterwards; the daemon's code knows nothing of it), all on the daemon's own cloc
 
 CPU is the daemon's own threads (main loop, serial reader, CAN receiver) read from their
 per-thread CPU clocks; the replayer and the listener are reported beside them, not in them.
+The steady-state run (``bench_steady``) measures can.logger and candump beside the daemon.
 Memory: the process's RSS (daemon and replayer together, an upper bound) and, in a run of
 its own under tracemalloc, the live allocations made by the daemon's code alone.
 """
@@ -230,59 +231,6 @@ def _thread_cpu_s(threads: list[threading.Thread]) -> dict[str, float]:
     return out
 
 
-def _steady_child(seconds: float, seed: int, out: Path) -> dict[str, Any]:
-    from gpsguard_tools.demo import run_scenario
-    from gpsguard_tools.synth import synthesize_drive
-
-    drive = synthesize_drive(seed, (WARMUP_S + seconds + 3.0) / 60.0)
-    before_run = memory_mb()
-    probe = _Probe()
-    marks: dict[str, dict[str, float]] = {}
-    thread_cpu: dict[str, dict[str, float]] = {}
-    rss: list[tuple[float, float]] = []
-
-    def daemon_threads() -> list[threading.Thread]:
-        d = probe.daemon
-        return [t for t in (probe.loop_thread, *d._threads) if t is not None]
-
-    def mark(name: str) -> None:
-        threads = _thread_cpu_s(daemon_threads())
-        marks[name] = {"wall_s": time.monotonic(), "daemon_cpu_s": sum(threads.values()),
-                       "process_cpu_s": time.process_time(), **memory_mb()}
-        thread_cpu[name] = threads
-
-    def sample(t_rel_s: float, data: bytes) -> bytes:
-        if t_rel_s >= WARMUP_S and "start" not in marks:
-            mark("start")
-        elif t_rel_s >= WARMUP_S + seconds and "end" not in marks:
-            mark("end")
-        if not rss or t_rel_s - rss[-1][0] >= 1.0:
-            rss.append((t_rel_s, memory_mb()["VmRSS"]))
-        return data
-
-    with _instrumented(probe, stamp_epochs=False):
-        result = run_scenario(out, 1.0, drive, [], sample, announce=False)
-    start, end = marks["start"], marks["end"]
-    wall = end["wall_s"] - start["wall_s"]
-    steady = [mb for t, mb in rss if t >= WARMUP_S]
-    return {
-        "seconds": wall, "can_frames": result.facts["frames"], "gps_epochs": result.facts["epochs"],
-        "daemon_cpu_percent": 100.0 * (end["daemon_cpu_s"] - start["daemon_cpu_s"]) / wall,
-        "process_cpu_percent": 100.0 * (end["process_cpu_s"] - start["process_cpu_s"]) / wall,
-        "daemon_thread_cpu_percent": {
-            name: 100.0 * (cpu - thread_cpu["start"].get(name, 0.0)) / wall
-            for name, cpu in thread_cpu["end"].items()},
-        "rss_mb_before_run": before_run["VmRSS"], "rss_mb_at_daemon_run": probe.rss_mb_at_run,
-        "rss_mb_at_start": start["VmRSS"],
-        "rss_growth_mb": max(mb for _, mb in rss) - probe.rss_mb_at_run,
-        "rss_mb_at_end": end["VmRSS"], "rss_mb_max_steady": max(steady),
-        "peak_rss_mb": memory_mb()["VmHWM"],
-        "rss_mb_per_s": [(round(t, 1), round(mb, 2)) for t, mb in rss],
-        "heavy_modules": sorted(m for m in sys.modules if m.split(".")[0] in HEAVY),
-        "false_alarms": result.false_alarms,
-    }
-
-
 def _heap_child(seconds: float, seed: int, out: Path,
                 settle_s: float = HEAP_SETTLE_S) -> dict[str, Any]:
     """Growth of what the daemon's code allocated and still holds (tracemalloc).
@@ -330,19 +278,22 @@ def _heap_child(seconds: float, seed: int, out: Path,
 
 
 def _child(kind: str, value: float, seed: int, gps_latency_s: float,
-           settle_s: float = HEAP_SETTLE_S, socketcan: str | None = None) -> dict[str, Any]:
+           settle_s: float = HEAP_SETTLE_S, socketcan: str | None = None,
+           peers: bool = True) -> dict[str, Any]:
+    from gpsguard_tools.bench_steady import steady_child
+
     with tempfile.TemporaryDirectory(prefix=f"gpsguard-bench-{kind}-") as tmp:
         if kind == "latency":
             return _latency_child(value, seed, Path(tmp), gps_latency_s, socketcan)
         if kind == "heap":
             return _heap_child(value, seed, Path(tmp), settle_s)
-        return _steady_child(value, seed, Path(tmp))
+        return steady_child(value, seed, Path(tmp), socketcan, peers)
 
 
 def _run_child(kind: str, value: float, seed: int, gps_latency_s: float = 0.0,
-               settle_s: float = HEAP_SETTLE_S) -> dict[str, Any]:
+               settle_s: float = HEAP_SETTLE_S, extra: tuple[str, ...] = ()) -> dict[str, Any]:
     command = [sys.executable, "-m", "gpsguard_tools.bench_daemon", kind, str(value), str(seed),
-               "--gps-latency-s", str(gps_latency_s), "--settle-s", str(settle_s)]
+               "--gps-latency-s", str(gps_latency_s), "--settle-s", str(settle_s), *extra]
     done = subprocess.run(command, capture_output=True, text=True, timeout=3600)
     if done.returncode != 0:
         raise RuntimeError(f"bench child {kind} failed ({done.returncode}):\n{done.stderr[-3000:]}")
@@ -356,9 +307,13 @@ def latency(minutes: float, seed: int = 7, gps_latency_s: float = 0.0) -> dict[s
     return _run_child("latency", minutes, seed, gps_latency_s)
 
 
-def steady_state(seconds: float, seed: int = 8) -> dict[str, Any]:
-    """CPU and memory over ``seconds`` of 100 Hz speed + 100 Hz yaw rate + 10 Hz GPS."""
-    return _run_child("steady", seconds, seed)
+def steady_state(seconds: float, seed: int = 8, socketcan: str | None = None,
+                 peers: bool = True) -> dict[str, Any]:
+    """CPU and memory over ``seconds`` of 100 Hz speed + 100 Hz yaw rate + 10 Hz GPS, and
+    with ``peers`` the CPU of can.logger (and candump on SocketCAN) on the same frames
+    (``bench_steady``)."""
+    extra = (("--socketcan", socketcan) if socketcan else ()) + (() if peers else ("--no-peers",))
+    return _run_child("steady", seconds, seed, extra=extra)
 
 
 def heap_growth(seconds: float, seed: int = 8, settle_s: float = HEAP_SETTLE_S) -> dict[str, Any]:
@@ -369,7 +324,7 @@ def heap_growth(seconds: float, seed: int = 8, settle_s: float = HEAP_SETTLE_S) 
 
 def main(argv: list[str] | None = None) -> int:
     """Child entry: ``latency MINUTES SEED [--gps-latency-s S] [--socketcan IFACE]``,
-    ``steady SECONDS SEED``,
+    ``steady SECONDS SEED [--socketcan IFACE] [--no-peers]``,
     ``heap SECONDS SEED [--settle-s S]``;
     the result as one line of JSON on stdout."""
     parser = argparse.ArgumentParser(prog="python -m gpsguard_tools.bench_daemon")
@@ -381,11 +336,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--settle-s", type=float, default=HEAP_SETTLE_S,
                         help="heap: where the measured stretch starts (s into the replay)")
     parser.add_argument("--socketcan", metavar="IFACE", default=None,
-                        help="latency: replay over this SocketCAN interface (vcan0) instead of "
-                             "a python-can virtual bus")
+                        help="latency, steady: replay over this SocketCAN interface (vcan0) "
+                             "instead of a python-can virtual bus")
+    parser.add_argument("--no-peers", action="store_true",
+                        help="steady: the daemon alone, without can.logger and candump")
     args = parser.parse_args(argv)
     result = _child(args.kind, args.value, args.seed, args.gps_latency_s, args.settle_s,
-                    args.socketcan)
+                    args.socketcan, not args.no_peers)
     result["child_peak_rss_mb"] = memory_mb()["VmHWM"]
     print(json.dumps(result))
     return 0
