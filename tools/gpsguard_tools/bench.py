@@ -1,13 +1,16 @@
 """``gpsguard bench``: the project's performance figures, measured in one run.
 
-One run measures everything in sequence on the same machine, so ratios between figures are
-fair on a noisy one. The parts (``--only`` chooses some) and what each measures:
+One run measures everything in sequence on the same machine. Each timed figure is the best
+of ``rounds`` runs (``--rounds``), and where two things are compared they run in turn, A B A B
+(``bench_rounds``), so a slow spell of a shared machine hits both. The parts (``--only``
+chooses some) and what each measures:
 
 - ``core``: the streaming detection core fed from arrays, numpy against torch per window;
 - ``scaling``: the core's cost per epoch for short and long inputs;
 - ``evaluate``: ``gpsguard evaluate`` on the Table 2 protocol, wall time and peak memory;
 - ``latency``: the daemon's per-epoch latency in a real-time replay;
-- ``daemon``: the daemon's CPU and memory in steady state, and the memory baselines;
+- ``daemon``: the daemon's CPU and memory in steady state, beside python-can's ``can.logger``
+  receiving the same frames in the same run (``bench_steady``), and the memory baselines;
 - ``train``: Table 1 training against a naive DataLoader loop.
 
 The modules ``bench_core``, ``bench_daemon`` and ``bench_offline`` say how each is measured.
@@ -25,10 +28,12 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from gpsguard_tools.bench_rounds import best_figure, best_of_alternating
+
 PARTS = ("core", "scaling", "evaluate", "latency", "daemon", "train")
 HEADLINE_KEYS = ("core_x_realtime", "core_vs_torch_ratio", "evaluate_seconds", "latency_p50_ms",
-                 "latency_p99_ms", "gps_period_ms", "daemon_cpu_percent", "daemon_rss_mb",
-                 "train_seconds")
+                 "latency_p99_ms", "gps_period_ms", "daemon_cpu_percent",
+                 "daemon_vs_can_logger", "daemon_rss_mb", "train_seconds")
 TARGETS: dict[str, tuple[str, float]] = {
     "core_x_realtime": (">=", 2000.0), "core_vs_torch_ratio": (">=", 10.0),
     "latency_p99_ms": ("<=", 2.0), "daemon_cpu_percent": ("<=", 2.0),
@@ -36,6 +41,8 @@ TARGETS: dict[str, tuple[str, float]] = {
 }
 CORE_SEED = 0
 SCALING_SEED = 1
+DEFAULT_ROUNDS = 3
+DEFAULT_ROUNDS_QUICK = 2
 
 
 @dataclass(frozen=True)
@@ -44,6 +51,8 @@ class BenchPlan:
 
     parts: tuple[str, ...]
     quick: bool
+    rounds_chosen: int | None = None
+    """``--rounds``; None takes the default."""
 
     @property
     def core_minutes(self) -> float:
@@ -51,7 +60,10 @@ class BenchPlan:
 
     @property
     def rounds(self) -> int:
-        return 2 if self.quick else 3
+        """Runs of each timed figure, the best reported (``bench_rounds``)."""
+        if self.rounds_chosen is not None:
+            return self.rounds_chosen
+        return DEFAULT_ROUNDS_QUICK if self.quick else DEFAULT_ROUNDS
 
     @property
     def scaling_minutes(self) -> tuple[float, ...]:
@@ -69,12 +81,6 @@ class BenchPlan:
     @property
     def steady_seconds(self) -> float:
         return 15.0 if self.quick else 60.0
-
-    @property
-    def steady_runs(self) -> int:
-        """How often the steady state is measured; the run with the median CPU is reported
-        (one 60 s run moves by ±0.3 % of a core from run to run on this 2-core VM)."""
-        return 1 if self.quick else 3
 
     @property
     def train_epochs(self) -> tuple[int, int]:
@@ -118,8 +124,15 @@ def _evaluate(plan: BenchPlan, progress: Progress) -> dict[str, Any]:
 
     sessions, minutes, repeats = plan.evaluate_size
     # the headline is issue 2's protocol (the paper's attacks); every attack beside it
-    result = bench_evaluate(sessions, minutes, repeats, progress, attacks=PAPER_PROTOCOL)
-    result["every_attack"] = bench_evaluate(sessions, minutes, repeats, progress)
+    runs = best_of_alternating(
+        {"paper": lambda: bench_evaluate(sessions, minutes, repeats, progress,
+                                         attacks=PAPER_PROTOCOL),
+         "every_attack": lambda: bench_evaluate(sessions, minutes, repeats, progress)},
+        plan.rounds, lambda run: float(run["wall_seconds"]))
+    result = {**runs.best["paper"], "rounds": plan.rounds,
+              "runs_wall_seconds": runs.figures["paper"]}
+    result["every_attack"] = {**runs.best["every_attack"], "rounds": plan.rounds,
+                              "runs_wall_seconds": runs.figures["every_attack"]}
     return result
 
 
@@ -131,11 +144,20 @@ in the synthetic drives), so the CAN data for a fix is there when the fix arrive
 def _latency(plan: BenchPlan, progress: Progress) -> dict[str, Any]:
     from gpsguard_tools.bench_daemon import latency
 
-    progress(f"latency: the daemon replaying {plan.latency_minutes:g} minutes in real time")
-    result = latency(plan.latency_minutes)
-    progress(f"latency: again with gps.latency_s = {CONFIGURED_GPS_LATENCY_S:g}")
-    result["with_gps_latency"] = latency(plan.latency_minutes,
-                                         gps_latency_s=CONFIGURED_GPS_LATENCY_S)
+    def plain() -> dict[str, Any]:
+        progress(f"latency: the daemon replaying {plan.latency_minutes:g} minutes in real time")
+        return latency(plan.latency_minutes)
+
+    def configured() -> dict[str, Any]:
+        progress(f"latency: again with gps.latency_s = {CONFIGURED_GPS_LATENCY_S:g}")
+        return latency(plan.latency_minutes, gps_latency_s=CONFIGURED_GPS_LATENCY_S)
+
+    runs = best_of_alternating({"plain": plain, "with_gps_latency": configured}, plan.rounds,
+                               lambda run: run["write_to_verdict"]["p99_ms"])
+    result = {**runs.best["plain"], "rounds": plan.rounds,
+              "runs_p99_ms": runs.figures["plain"]}
+    result["with_gps_latency"] = {**runs.best["with_gps_latency"],
+                                  "runs_p99_ms": runs.figures["with_gps_latency"]}
     return result
 
 
@@ -144,14 +166,12 @@ def _daemon(plan: BenchPlan, progress: Progress) -> dict[str, Any]:
     from gpsguard_tools.bench_service import idle_service, import_baselines
 
     runs = []
-    for i in range(plan.steady_runs):
+    for i in range(plan.rounds):
+        # the daemon and can.logger are measured together, on the same frames, in each run
         progress(f"daemon: {plan.steady_seconds:g} s of 100 Hz CAN + 10 Hz GPS in real time "
-                 f"(+{WARMUP_S:g} s warm-up), run {i + 1} of {plan.steady_runs}")
+                 f"(+{WARMUP_S:g} s warm-up) beside can.logger, run {i + 1} of {plan.rounds}")
         runs.append(steady_state(plan.steady_seconds))
-    runs.sort(key=lambda run: float(run["daemon_cpu_percent"]))
-    steady = dict(runs[len(runs) // 2])
-    steady["runs_daemon_cpu_percent"] = [run["daemon_cpu_percent"] for run in runs]
-    steady["runs_thread_cpu_percent"] = [run["daemon_thread_cpu_percent"] for run in runs]
+    steady = peer_figures(runs)
     progress(f"daemon: {plan.steady_seconds:g} s again under tracemalloc, from {HEAP_SETTLE_S:g} s on")
     heap = heap_growth(plan.steady_seconds)
     progress("daemon: gpsguard run as its own process, idle")
@@ -163,11 +183,34 @@ def _daemon(plan: BenchPlan, progress: Progress) -> dict[str, Any]:
             "rss_estimate_mb": estimate}
 
 
+def peer_figures(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The steady-state runs (the daemon and its peers measured together in each) as one
+    report: the run with the daemon's best CPU, each peer's best CPU over the runs, and the
+    daemon's best against each peer's best as a ratio (with every run's own ratio)."""
+    steady = dict(min(runs, key=lambda run: float(run["daemon_cpu_percent"])))
+    steady["rounds"] = len(runs)
+    steady["runs_daemon_cpu_percent"] = [run["daemon_cpu_percent"] for run in runs]
+    steady["runs_thread_cpu_percent"] = [run["daemon_thread_cpu_percent"] for run in runs]
+    best_daemon = float(steady["daemon_cpu_percent"])
+    peers: dict[str, Any] = {}
+    for name in runs[0].get("peers", {}):
+        cpu: list[float | None] = [float(run["peers"][name]["cpu_percent"]) for run in runs]
+        best = best_figure(cpu)
+        peers[name] = {"best_cpu_percent": best, "runs_cpu_percent": cpu,
+                       "daemon_ratio": best_daemon / best if best else None,
+                       "runs_daemon_ratio": [run["peers"][name]["daemon_cpu_ratio"]
+                                             for run in runs],
+                       "frames_logged": [run["peers"][name]["frames_logged"] for run in runs],
+                       "how": runs[0]["peers"][name]["how"]}
+    steady["peers"] = peers
+    return steady
+
+
 def _train(plan: BenchPlan, progress: Progress) -> dict[str, Any]:
     from gpsguard_tools.bench_offline import bench_training
 
     epochs, naive_epochs = plan.train_epochs
-    return bench_training(epochs, naive_epochs, progress)
+    return bench_training(epochs, naive_epochs, progress, plan.rounds)
 
 
 RUNNERS: dict[str, Callable[[BenchPlan, Progress], dict[str, Any]]] = {
@@ -178,7 +221,7 @@ RUNNERS: dict[str, Callable[[BenchPlan, Progress], dict[str, Any]]] = {
 
 def run_bench(plan: BenchPlan, progress: Progress) -> dict[str, Any]:
     """Every chosen part, in ``PARTS`` order; the full results."""
-    results: dict[str, Any] = {"machine": machine(), "quick": plan.quick,
+    results: dict[str, Any] = {"machine": machine(), "quick": plan.quick, "rounds": plan.rounds,
                                "parts": list(plan.parts), "load_average_before": os.getloadavg()}
     start = time.perf_counter()
     for part in PARTS:
@@ -208,6 +251,7 @@ def headline(results: dict[str, Any]) -> dict[str, float | str | None]:
         "latency_p99_ms": get("latency", "write_to_verdict", "p99_ms"),
         "gps_period_ms": get("latency", "gps_period_ms"),
         "daemon_cpu_percent": get("daemon", "steady", "daemon_cpu_percent"),
+        "daemon_vs_can_logger": get("daemon", "steady", "peers", "can.logger", "daemon_ratio"),
         "daemon_rss_mb": get("daemon", "rss_estimate_mb"),
         "train_seconds": get("train", "train_seconds"),
     }

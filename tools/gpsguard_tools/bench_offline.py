@@ -5,7 +5,7 @@ includes start-up and the report; its peak memory comes from ``wait4`` (the larg
 of its tree: the command or one of its workers). Training runs ``train.train_mlp`` as
 ``gpsguard train`` does, beside a naive port of the same training — a ``DataLoader`` over a
 ``TensorDataset`` with shuffling, batch 32, torch's default (unfused) Adam — timed for a few
-epochs and extrapolated.
+epochs and extrapolated. ``bench_training`` times the two in turn, ``rounds`` times each.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from gpsguard_tools.bench_proc import TreeMemory
+from gpsguard_tools.bench_rounds import best_of_alternating
 from gpsguard_tools.evaluate import default_jobs
 from gpsguard_tools.prepare import prepare_drive
 from gpsguard_tools.synth import session_seed, synthesize_drive, synthesize_sessions
@@ -30,6 +31,7 @@ from gpsguard_tools.train import (
     BATCH_SIZE,
     LEARNING_RATE,
     TRAIN_FRACTION,
+    TrainingResult,
     TrainingSet,
     _network,
     collect_windows,
@@ -136,25 +138,38 @@ def naive_epoch_seconds(data: TrainingSet, epochs: int, seed: int = 0) -> float:
     return (time.perf_counter() - start) / epochs
 
 
-def bench_training(epochs: int, naive_epochs: int, progress: Progress) -> dict[str, Any]:
-    """Table 1 training (``train_mlp``) and the naive loop, extrapolated to ``epochs``."""
+def bench_training(epochs: int, naive_epochs: int, progress: Progress,
+                   rounds: int = 1) -> dict[str, Any]:
+    """Table 1 training (``train_mlp``) and the naive loop, extrapolated to ``epochs``; each
+    timed ``rounds`` times in turn, the best of each reported (the data is built once)."""
     data, data_seconds = training_windows(progress)
-    progress(f"training: {epochs} epochs on {data.inputs.shape[0]:,} windows")
 
     def report(epoch: int, train: float, val: float) -> None:
         if epoch % 10 == 0 or epoch == epochs:
             progress(f"training: epoch {epoch}/{epochs}, validation MAE {val:.4f} m")
 
-    result = train_mlp(data, epochs, seed=0, progress=report)
-    progress(f"training: naive DataLoader loop, {naive_epochs} epoch(s)")
-    naive = naive_epoch_seconds(data, naive_epochs)
+    def ours() -> tuple[float, TrainingResult | None]:
+        progress(f"training: {epochs} epochs on {data.inputs.shape[0]:,} windows")
+        trained = train_mlp(data, epochs, seed=0, progress=report)
+        return trained.seconds, trained
+
+    def naive_loop() -> tuple[float, TrainingResult | None]:
+        progress(f"training: naive DataLoader loop, {naive_epochs} epoch(s)")
+        return naive_epoch_seconds(data, naive_epochs), None
+
+    runs = best_of_alternating({"train": ours, "naive": naive_loop}, rounds,
+                               lambda run: run[0])
+    result, naive = runs.best["train"][1], runs.best["naive"][0]
+    assert result is not None
     n_train = int(result.predictor.metadata["train_windows"])
     return {
         "epochs": epochs, "batch_size": BATCH_SIZE, "windows": int(data.inputs.shape[0]),
-        "train_windows": n_train, "data_seconds": data_seconds,
+        "train_windows": n_train, "data_seconds": data_seconds, "rounds": rounds,
         "train_seconds": result.seconds, "samples_per_s": result.samples_per_s,
+        "runs_train_seconds": runs.figures["train"],
         "final_val_mae_m": result.val_loss[-1],
         "naive_epochs_timed": naive_epochs, "naive_seconds_per_epoch": naive,
+        "runs_naive_seconds_per_epoch": runs.figures["naive"],
         "naive_seconds_extrapolated": naive * epochs,
         "naive_samples_per_s": n_train / naive,
         "speedup": naive * epochs / result.seconds,
