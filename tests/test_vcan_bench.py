@@ -24,8 +24,9 @@ def test_the_vcan_bench_passes(tmp_path: Path) -> None:
             pytest.fail(f"CI must run the vcan bench: {reason}")
         pytest.skip(reason)
     assert done.returncode == 0, (done.stdout + done.stderr)[-6000:]
-    # test_vcan.py (4), test_can_faults.py (4) and test_vcan_latency.py (1), in one VM boot
-    assert "9 passed" in done.stdout, done.stdout[-3000:]
+    # test_vcan.py (4), test_can_faults.py (4), test_vcan_latency.py (1) and
+    # test_candump_peer.py (1), in one VM boot
+    assert "10 passed" in done.stdout, done.stdout[-3000:]
     latency = tmp_path / "latency-vcan.json"
     assert latency.exists()
     print(latency.read_text())
