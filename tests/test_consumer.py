@@ -77,27 +77,27 @@ def test_a_small_bias_ramp_and_its_held_offset_stay_an_alarm() -> None:
 
 def test_a_step_that_stays_is_left_to_the_horizons() -> None:
     hold = StepHold(revert_s=5.0, tolerance_m=2.8)
-    assert hold.judge(10.0, (8.0, 0.0), True, True, AttackType.SMALL_BIAS).held
+    assert hold.judge(10.0, (8.0, 0.0), True, AttackType.SMALL_BIAS).held
     for k in range(1, 50):
-        out = hold.judge(10.0 + 0.1 * k, (0.0, 0.0), False, False, AttackType.NONE)
+        out = hold.judge(10.0 + 0.1 * k, (0.0, 0.0), False, AttackType.NONE)
         assert out.held and out.jump_en == (8.0, 0.0)
-    out = hold.judge(15.1, (0.0, 0.0), False, False, AttackType.NONE)
+    out = hold.judge(15.1, (0.0, 0.0), False, AttackType.NONE)
     assert not out.held and out.raised is AttackType.NONE and not hold.holding
 
 
 def test_a_noise_spike_before_a_jump_still_lets_the_jump_back_cancel() -> None:
     hold = StepHold(revert_s=5.0, tolerance_m=2.8)
-    hold.judge(1.0, (2.2, 0.5), True, True, AttackType.SMALL_BIAS)  # one noisy fix…
-    hold.judge(1.1, (-2.1, -0.4), False, False, AttackType.NONE)  # …that came back unflagged
-    assert hold.judge(2.0, (0.0, 9.0), True, True, AttackType.SMALL_BIAS).held  # the jump
-    out = hold.judge(4.0, (0.3, -8.8), True, True, AttackType.SMALL_BIAS)  # and back
+    hold.judge(1.0, (2.2, 0.5), True, AttackType.SMALL_BIAS)  # one noisy fix…
+    hold.judge(1.1, (-2.1, -0.4), False, AttackType.NONE)  # …that came back unflagged
+    assert hold.judge(2.0, (0.0, 9.0), True, AttackType.SMALL_BIAS).held  # the jump
+    out = hold.judge(4.0, (0.3, -8.8), True, AttackType.SMALL_BIAS)  # and back
     assert out.held and out.jumped_back_after_s == pytest.approx(3.0)
     assert not hold.holding
 
 
 def test_flagged_epoch_after_epoch_is_a_ramp_and_raises() -> None:
     hold = StepHold(revert_s=5.0, tolerance_m=2.8)
-    outs = [hold.judge(1.0 + 0.1 * k, (3.0, 0.0), True, True, AttackType.TURN_BY_TURN)
+    outs = [hold.judge(1.0 + 0.1 * k, (3.0, 0.0), True, AttackType.TURN_BY_TURN)
             for k in range(3)]
     assert [o.raised for o in outs] == [AttackType.NONE, AttackType.NONE,
                                         AttackType.TURN_BY_TURN]
@@ -185,8 +185,8 @@ def test_the_daemon_config_selects_the_consumer_files(tmp_path: Path) -> None:
 def test_only_a_step_beyond_the_clean_bound_can_jump_back() -> None:
     """Two small flagged errors in a row are not a jump and its return."""
     hold = StepHold(revert_s=5.0, tolerance_m=2.0)
-    hold.judge(1.0, (1.5, 0.0), True, True, AttackType.SMALL_BIAS)
-    out = hold.judge(1.1, (0.2, 0.3), True, True, AttackType.SMALL_BIAS)
+    hold.judge(1.0, (1.5, 0.0), True, AttackType.SMALL_BIAS)
+    out = hold.judge(1.1, (0.2, 0.3), True, AttackType.SMALL_BIAS)
     assert out.jumped_back_after_s is None and hold.holding
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
@@ -123,19 +122,3 @@ def test_one_window_front_end_is_the_array_front_end() -> None:
         assert got.heading_change_rad == pytest.approx(want.heading_change_rad, rel=1e-12,
                                                        abs=1e-15)
         assert got.speed_mps == pytest.approx(want.speed_mps, rel=1e-12, abs=1e-15)
-
-
-def test_a_verdict_evolved_is_the_verdict_replace_gives() -> None:
-    from dataclasses import fields
-
-    from gpsguard.core.detector import AttackType
-    from gpsguard.core.monitor import Verdict, _evolve
-
-    base = Verdict(1.0, AttackType.STOP, 2.0, 0.3, 0.4, 0.5, 0.1, True, 3.0, 0.0, (1.0, 2.0),
-                   (0.5, 0.5), True, 0.2)
-    changes: dict[str, Any] = dict(latched=AttackType.SMALL_BIAS, consistency_score=1.5,
-                                   consistency_residual_m=4.0, consistency_horizon_s=10.0,
-                                   cleared="why", step_held=True)
-    assert set(changes) <= {f.name for f in fields(Verdict)}
-    got, want = _evolve(base, **changes), replace(base, **changes)
-    assert got == want and got.alarm == want.alarm and base.latched is AttackType.NONE

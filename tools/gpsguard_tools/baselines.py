@@ -256,7 +256,7 @@ class Chi2GateMonitor:
         rejected = nis > cfg.gate_sigmas * cfg.gate_sigmas
         gps_en = (fix.east_m - self._last_fix.east_m, fix.north_m - self._last_fix.north_m)
         dt = self._pending.duration_s
-        gps_speed = fix.speed_mps if fix.speed_mps is not None else math.hypot(*gps_en) / dt
+        gps_speed = math.hypot(*gps_en) / dt
         sensor_speed = self._scale * self._pending.speed_integral_m / dt
         if not rejected:
             self._fuse(nu_e, nu_n, s00, s01, s11, det)

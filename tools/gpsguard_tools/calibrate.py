@@ -146,7 +146,7 @@ def clean_errors(drive: PreparedDrive, predictor: Predictor,
     for k, (de, dn) in (held or {}).items():
         f = fixes[k]
         if f is not None:
-            fixes[k] = GpsFix(f.t_s, f.east_m - de, f.north_m - dn, f.speed_mps)
+            fixes[k] = GpsFix(f.t_s, f.east_m - de, f.north_m - dn)
     disp: list[float] = []
     speed: list[float] = []
     still: list[float] = []
@@ -208,7 +208,7 @@ def find_steps(e: CleanErrors, cal: Calibration, tolerance_m: float | None = Non
             continue
         was = hold.holding
         out = hold.judge(float(e.t_s[i]), (float(e.error_en[i, 0]), float(e.error_en[i, 1])),
-                         bool(flagged[i]), bool(flagged[i]), AttackType.NONE)
+                         bool(flagged[i]), AttackType.NONE)
         if flagged[i]:
             inside = inside + [i] if was else [i]
         if not was:

@@ -184,27 +184,47 @@ class Detector:
         return Decision(AttackType.NONE, score, eps, dev, static=False)
 
     def _classify(self, e: Errors, motion_score: float) -> AttackType:
-        moving = self.calibration.moving_speed_mps
         cal = self.calibration
         if (e.standstill_offset_m > cal.standstill_threshold_m
                 or e.standstill_motion_m > cal.standstill_motion_threshold_m):
             return AttackType.STOP
-        if e.gps_speed_mps < moving <= e.sensor_speed_mps:
-            return AttackType.OVERSHOOT
-        if e.sensor_speed_mps < moving <= e.gps_speed_mps:
-            return AttackType.STOP
         if self.paper_types:
-            return AttackType.TURN_BY_TURN
-        # the shape of the disagreement: a turn keeps the length and changes the direction,
-        # an overshoot keeps the direction and shortens the length, a biased step does neither
-        gps_len = math.hypot(*e.gps_en)
-        pred_len = math.hypot(*e.predicted_en)
-        longer = gps_len - pred_len
+            by_speed = speed_type(e.gps_speed_mps, e.sensor_speed_mps, cal.moving_speed_mps)
+            return by_speed if by_speed is not AttackType.NONE else AttackType.TURN_BY_TURN
         # a turn-by-turn ramps in, so it is first flagged barely over a threshold; a
         # sideways step that is at once several times over one is a biased step
-        turn_like = abs(longer) <= 0.25 * e.displacement_m and gps_len > 0 and pred_len > 0
-        if turn_like and motion_score < JUMP_SCORE:
-            return AttackType.TURN_BY_TURN
-        if longer < -0.75 * e.displacement_m:
-            return AttackType.OVERSHOOT
-        return AttackType.SMALL_BIAS
+        return classify(e.gps_en, e.predicted_en, e.displacement_m, e.gps_speed_mps,
+                        e.sensor_speed_mps, cal.moving_speed_mps,
+                        turn_possible=motion_score < JUMP_SCORE)
+
+
+def speed_type(gps_speed_mps: float, sensor_speed_mps: float, moving_mps: float) -> AttackType:
+    """Overshoot when the GPS shows no motion and the car moves, stop the other way round
+    (NONE: both or neither move)."""
+    if gps_speed_mps < moving_mps <= sensor_speed_mps:
+        return AttackType.OVERSHOOT
+    if sensor_speed_mps < moving_mps <= gps_speed_mps:
+        return AttackType.STOP
+    return AttackType.NONE
+
+
+def classify(gps_en: tuple[float, float], reference_en: tuple[float, float], error_m: float,
+             gps_speed_mps: float, sensor_speed_mps: float, moving_mps: float,
+             turn_possible: bool) -> AttackType:
+    """The one shape classifier, for one epoch's disagreement or a horizon's: the GPS
+    displacement ``gps_en`` against the car's own ``reference_en`` (m), ``error_m`` apart.
+    By the speeds first (``speed_type``); then a turn keeps the length and changes the
+    direction (if ``turn_possible``), an overshoot keeps the direction and shortens the
+    length, and anything else is a biased step."""
+    by_speed = speed_type(gps_speed_mps, sensor_speed_mps, moving_mps)
+    if by_speed is not AttackType.NONE:
+        return by_speed
+    gps_len = math.hypot(*gps_en)
+    reference_len = math.hypot(*reference_en)
+    longer = gps_len - reference_len
+    if (turn_possible and gps_len > 0 and reference_len > 0
+            and abs(longer) <= 0.25 * error_m):
+        return AttackType.TURN_BY_TURN
+    if longer < -0.75 * error_m:
+        return AttackType.OVERSHOOT
+    return AttackType.SMALL_BIAS

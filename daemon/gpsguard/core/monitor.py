@@ -20,12 +20,21 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from gpsguard.core.alarm import (
+    AlarmMachine,
+    AlarmPolicy,
+    AlarmState,
+    AlarmStep,
+    Evidence,
+    TrackAgreement,
+)
 from gpsguard.core.consistency import (
     SLOW_REFERENCE,
     ConsistencyCalibration,
@@ -33,17 +42,10 @@ from gpsguard.core.consistency import (
     ConsistencyConfig,
     ConsistencyResult,
 )
-from gpsguard.core.detector import (
-    JUMP_SCORE,
-    AttackType,
-    Calibration,
-    Decision,
-    Detector,
-    Errors,
-)
+from gpsguard.core.detector import JUMP_SCORE, AttackType, Calibration, Decision, Detector, Errors
 from gpsguard.core.motion import EpochMotion
 from gpsguard.core.reference import OdometryReference, ReferenceConfig
-from gpsguard.core.steps import StepHold, step_tolerance_m
+from gpsguard.core.steps import step_tolerance_m
 
 
 @dataclass(frozen=True)
@@ -53,8 +55,6 @@ class GpsFix:
     t_s: float
     east_m: float
     north_m: float
-    speed_mps: float | None = None
-    """Speed over ground reported by the receiver; None → derived from the fixes."""
 
 
 @dataclass(frozen=True)
@@ -93,6 +93,8 @@ class Verdict:
     """The alarm is held back (see ``Monitor``): a position step that may be a multipath
     jump, or a marginal first anomaly awaiting a second flagged epoch. The per-epoch
     verdict stands, but it raises no alarm unless the step stays or the anomaly goes on."""
+    alarm_state: AlarmState = AlarmState.CALM
+    """The alarm's state (``core.alarm``) after this fix."""
 
     @property
     def anomalous(self) -> bool:
@@ -146,8 +148,6 @@ PAPER = MonitorConfig()
 GPSGUARD_EPOCH = MonitorConfig(hold_clear_epochs=3)
 """The per-epoch checks plus a 0.3 s alarm hold (no flicker while the vehicle slows down
 under attack, and the GPS must agree again before the alarm clears); no consistency."""
-MOVING_MPS = 0.5
-"""Below this a speed shows no motion (as ``Calibration.moving_speed_mps``)."""
 CONFIRM_SCORE = 1.5
 """gpsguard's ``confirm_score``: half as far again past the threshold as the threshold
 itself is from the clean mean; docs/detector.md, "Marginal onsets"."""
@@ -173,7 +173,9 @@ def receiver_learning(cal: Calibration) -> dict[str, float]:
 
 
 class Monitor:
-    """Detector + odometry reference, driven epoch by epoch. All state lives here.
+    """Detector + odometry reference + the alarm (``core.alarm``), driven epoch by epoch.
+    All state lives here: the monitor computes the errors and the evidence, the alarm's
+    state machine decides.
 
     With consistency on and a calibration that saw position steps jump back on clean drives
     (``Calibration.step_revert_s`` > 0: a consumer receiver's multipath), a per-epoch
@@ -198,15 +200,11 @@ class Monitor:
                                  "the calibration's 'consistency' section")
             self.consistency = ConsistencyCheck(consistency, self.config.consistency,
                                                 replace(SLOW_REFERENCE, **receiver))
-        self._alarm = AttackType.NONE
-        self._agree_s = 0.0
+        self.alarm = AlarmMachine(alarm_policy(detector.calibration, self.config))
         self._dropped: str | None = None
-        self._by_consistency = False
         self.last_consistency: ConsistencyResult | None = None
         """The consistency check's result for the last verdict (per horizon)."""
         self._last_fix: GpsFix | None = None
-        self._latched = AttackType.NONE
-        self._calm_epochs = 0
         self._last_gps: tuple[float, tuple[float, float]] | None = None
         """(fix time, GPS displacement ending there) of the last compared fix."""
         self._still = _Standstill()
@@ -214,11 +212,6 @@ class Monitor:
         self._pending_distance_m = 0.0
         self._pending_s = 0.0
         self._pending_speed_sum = 0.0
-        cal = detector.calibration
-        self._steps = (StepHold(cal.step_revert_s, step_tolerance_m(cal))
-                       if self.consistency is not None and cal.step_revert_s > 0 else None)
-        self._unconfirmed = False
-        """A marginal first anomaly waits for a second flagged epoch (``confirm_score``)."""
 
     def update(self, motion: EpochMotion, body_disp_m: NDArray[np.float64],
                fix: GpsFix | None) -> Verdict | None:
@@ -227,15 +220,14 @@ class Monitor:
         self.reference.advance(motion.heading_change_rad, motion.duration_s, motion.stationary)
         self._pending_en[0] += pred[0]
         self._pending_en[1] += pred[1]
-        if body_disp_m.shape[0] == 1:  # numpy's scalar hypot: the array path's result, cheaper
-            self._pending_distance_m += float(np.hypot(body_disp_m[0, 0], body_disp_m[0, 1]))
-        else:
-            self._pending_distance_m += float(np.hypot(body_disp_m[:, 0],
-                                                       body_disp_m[:, 1]).sum())
+        self._pending_distance_m += float(np.hypot(body_disp_m[:, 0], body_disp_m[:, 1]).sum())
         self._pending_s += motion.duration_s
         self._pending_speed_sum += motion.speed_mps * motion.duration_s
         if self.consistency is not None:
-            self._advance_consistency(motion, body_disp_m, pred)
+            self.consistency.advance(self.reference, motion.window_heading_rad, body_disp_m,
+                                     motion.heading_change_rad, motion.duration_s,
+                                     motion.stationary, pred,
+                                     motion.speed_mps * motion.duration_s)
         if not motion.stationary:
             self._still = _Standstill()
         if fix is None:
@@ -244,7 +236,7 @@ class Monitor:
             return None
         settle = self.config.standstill_settle_epochs
         # an anchor is only formed from fixes while no alarm is active
-        anchor_ok = self._latched is AttackType.NONE or self._still.n >= settle
+        anchor_ok = self.alarm.epoch_attack is AttackType.NONE or self._still.n >= settle
         still_offset, still_motion = 0.0, 0.0
         if motion.stationary:
             if anchor_ok:
@@ -275,7 +267,7 @@ class Monitor:
     @property
     def latched(self) -> AttackType:
         """The latched alarm's type (NONE when no alarm is latched)."""
-        return self._alarm
+        return self.alarm.alarm
 
     def take_clear_reason(self) -> str | None:
         """Why the latch was dropped outside a verdict (sensors lost, a new frame); once."""
@@ -286,27 +278,15 @@ class Monitor:
         if self.consistency is None:
             return
         self.consistency.reset()
-        if self._steps is not None:
-            self._steps.reset()
-        self._unconfirmed = False
-        if self._alarm is not AttackType.NONE:
-            self._alarm = AttackType.NONE
+        if self.alarm.drop():
             self._dropped = reason
-
-    def _advance_consistency(self, motion: EpochMotion, body_disp_m: NDArray[np.float64],
-                             pred: tuple[float, float]) -> None:
-        assert self.consistency is not None
-        self.consistency.advance(self.reference, motion.window_heading_rad, body_disp_m,
-                                 motion.heading_change_rad, motion.duration_s,
-                                 motion.stationary, pred,
-                                 motion.speed_mps * motion.duration_s)
 
     def _judge(self, fix: GpsFix, still_offset_m: float, still_motion_m: float) -> Verdict:
         assert self._last_fix is not None
         dt = self._pending_s
         gps = (fix.east_m - self._last_fix.east_m, fix.north_m - self._last_fix.north_m)
         pred = (self._pending_en[0], self._pending_en[1])
-        gps_speed = fix.speed_mps if fix.speed_mps is not None else math.hypot(*gps) / dt
+        gps_speed = math.hypot(*gps) / dt
         sensor_speed = self.reference.scale * self._pending_speed_sum / dt
         if self.reference.heading_known:
             disp_err = math.hypot(gps[0] - pred[0], gps[1] - pred[1])
@@ -315,15 +295,14 @@ class Monitor:
             disp_err = abs(math.hypot(*gps) - self.reference.scale * self._pending_distance_m)
         errors = Errors(disp_err, abs(gps_speed - sensor_speed), gps_speed, sensor_speed,
                         gps, pred, still_offset_m, still_motion_m)
-        held = self._latched is not AttackType.NONE
-        decision = self.detector.decide(errors, learn=not held)
+        decision = self.detector.decide(errors, learn=self.alarm.epoch_attack is AttackType.NONE)
         stepped = self._stepped(gps)
         self._last_gps = (fix.t_s, gps)
         # a crawling car that covers less than half the threshold in an epoch cannot show
         # it however far its GPS track turns away: such a calm epoch says nothing
         blind = (0.0 < sensor_speed < self.config.crawl_mps and 2.0 * math.hypot(*pred)
                  < self.detector.calibration.displacement_threshold_m)
-        attack = self._hold(decision, stepped, blind)
+        attack = self.alarm.hold_epoch(decision, stepped, blind)
         if stepped:
             # the fixes jumped: a window across the jump measures the jump, not a crawl
             self._still = _Standstill()
@@ -335,111 +314,51 @@ class Monitor:
         if attack is AttackType.NONE and decision.score < self.config.trust_score:
             self.reference.learn(gps, pred, dt)
         score = decision.score if attack is decision.attack else max(decision.score, 1.0)
-        verdict = _verdict(fix.t_s, attack, score, decision, errors, self.reference.heading_known)
-        if self.consistency is None:
-            return verdict
-        return self._latch(fix, verdict, decision, dt)
+        heading_known = self.reference.heading_known
+        step = self.alarm.update(Evidence(
+            fix.t_s, dt, decision, attack, _step_error(errors, heading_known), gps_speed,
+            sensor_speed, self._horizons(fix) if self.consistency is not None else None,
+            self._track(fix) if self.consistency is not None else None))
+        if self.consistency is not None:
+            self._follow_alarm(fix, step, decision, attack)
+        return _verdict(fix.t_s, attack, score, decision, errors, heading_known, step,
+                        self.take_clear_reason())
 
-    def _latch(self, fix: GpsFix, verdict: Verdict, decision: Decision, dt: float) -> Verdict:
-        """Judge the fix over the horizons; latch, hold or clear the alarm."""
+    def _horizons(self, fix: GpsFix) -> Callable[[tuple[float, float]], ConsistencyResult]:
+        assert self.consistency is not None
+        check, max_gap_s = self.consistency, self.config.max_gap_s
+
+        def judge(jump_en: tuple[float, float]) -> ConsistencyResult:
+            return check.judge(fix.t_s, fix.east_m - jump_en[0], fix.north_m - jump_en[1],
+                               max_gap_s)
+        return judge
+
+    def _track(self, fix: GpsFix) -> Callable[[], TrackAgreement | None]:
+        assert self.consistency is not None
+        check = self.consistency
+
+        def agreement() -> TrackAgreement | None:
+            if not check.reference.heading_known:
+                return None
+            return TrackAgreement(*check.track_agrees(fix.east_m, fix.north_m))
+        return agreement
+
+    def _follow_alarm(self, fix: GpsFix, step: AlarmStep, decision: Decision,
+                      attack: AttackType) -> None:
+        """The consistency check follows the alarm: its track restarts when it is raised,
+        it re-anchors when it clears, and it remembers and learns from clean fixes."""
         assert self.consistency is not None and self.config.consistency is not None
-        cfg = self.config.consistency
-        held, jump, raised = self._hold_step(fix, verdict, decision)
-        if self._steps is None:
-            held = self._await_confirmation(verdict, decision)
-        result = self.consistency.judge(fix.t_s, fix.east_m - jump[0], fix.north_m - jump[1],
-                                        self.config.max_gap_s)
-        self.last_consistency = result
-        cleared = None
-        if self._alarm is AttackType.NONE:
-            if raised is not AttackType.NONE:
-                self._alarm = raised
-                self._by_consistency = False
-                self._agree_s = 0.0
-                self.consistency.latch(fix.t_s, None)
-            elif (verdict.anomalous and not held) or result.alarm:
-                per_epoch = verdict.anomalous and not held
-                self._alarm = verdict.attack if per_epoch else _drift_type(verdict, result)
-                self._by_consistency = not per_epoch
-                self._agree_s = 0.0
-                self.consistency.latch(fix.t_s, None if verdict.anomalous else result)
-        else:
-            if (self._by_consistency and verdict.anomalous
-                    and verdict.attack is not AttackType.SMALL_BIAS):
-                # the per-epoch checks see its shape now: an attack the horizons caught early
-                self._alarm = verdict.attack
-                self._by_consistency = False
-            if not self.consistency.reference.heading_known:
-                # latched before any heading was known (a standstill since the start): there
-                # is no track to dead-reckon once the car moves, so the per-epoch hold decides
-                if verdict.attack is AttackType.NONE:
-                    cleared = ("no heading to dead-reckon the latched track with; the per-epoch "
-                               f"checks were calm for {self.config.hold_clear_epochs} epochs")
-                    self._alarm = AttackType.NONE
-                    self.consistency.reanchor(self.reference)
-            else:
-                agrees, residual, tolerance = self.consistency.track_agrees(fix.east_m,
-                                                                            fix.north_m)
-                # both must agree: the track (learning reference: a held offset shows) and the
-                # slow reference, frozen since the last clean fix (a drift that goes on shows)
-                # the odometer's scale is learnt, not frozen: its check must pass outright
-                agrees = (agrees and result.z_score <= cfg.clear_z
-                          and result.along_z_score <= 1.0 and not verdict.anomalous)
-                self._agree_s = self._agree_s + dt if agrees else 0.0
-                if self._agree_s >= cfg.agree_s - 1e-9:
-                    cleared = (f"gps agrees with the dead-reckoned track for {self._agree_s:.1f} s "
-                               f"(off by {residual:.2f} m, tolerance {tolerance:.2f} m; "
-                               f"consistency z {result.z_score:.2f} of its threshold)")
-                    self._alarm = AttackType.NONE
-                    self.consistency.reanchor(self.reference)
-        clean = self._alarm is AttackType.NONE and not verdict.anomalous and not held
+        assert step.result is not None
+        self.last_consistency = step.result
+        if step.raised_now:
+            self.consistency.latch(fix.t_s, step.track_from)
+        elif step.cleared is not None:
+            self.consistency.reanchor(self.reference)
+        clean = step.alarm is AttackType.NONE and attack is AttackType.NONE and not step.held
         trusted = (clean and decision.score < self.config.trust_score
-                   and result.score < cfg.trust_fraction)
+                   and step.result.score < self.config.consistency.trust_fraction)
         self.consistency.on_fix(fix.t_s, fix.east_m, fix.north_m, clean, trusted,
                                 self.config.max_gap_s)
-        return _with_consistency(verdict, self._alarm, result,
-                                 cleared or self.take_clear_reason(),
-                                 held and self._alarm is AttackType.NONE)
-
-    def _hold_step(self, fix: GpsFix, verdict: Verdict,
-                   decision: Decision) -> tuple[bool, tuple[float, float], AttackType]:
-        """Position steps that may jump back (``core.steps``). Returns whether this fix's
-        anomaly is held back, the jump to take off the fix for the horizons, and the type
-        of an alarm to raise now (NONE: none)."""
-        if self._steps is None or self._alarm is not AttackType.NONE:
-            if self._steps is not None:
-                self._steps.reset()
-            return False, (0.0, 0.0), AttackType.NONE
-        gps = verdict.gps_en
-        if verdict.heading_known:
-            err = (gps[0] - verdict.predicted_en[0], gps[1] - verdict.predicted_en[1])
-        else:
-            # no heading yet: the length check's error, along the GPS displacement (a
-            # standing car's is the displacement itself; a jump on the move mostly shows
-            # along the track, and its return undoes it there)
-            length = math.hypot(*gps)
-            along = verdict.displacement_error_m * math.copysign(1.0, length - math.hypot(
-                *verdict.predicted_en))
-            err = (along * gps[0] / length, along * gps[1] / length) if length > 0 else (0.0, 0.0)
-        out = self._steps.judge(fix.t_s, err, decision.by_motion, verdict.anomalous,
-                                verdict.attack)
-        return out.held, out.jump_en, out.raised
-
-    def _await_confirmation(self, verdict: Verdict, decision: Decision) -> bool:
-        """Whether this fix's anomaly is held back as an unconfirmed marginal onset: the
-        first flagged epoch (no alarm up) scored below ``confirm_score``, and no second
-        epoch has been flagged while the per-epoch hold still carries it."""
-        if (self.config.confirm_score <= 0.0 or self._alarm is not AttackType.NONE
-                or not verdict.anomalous):
-            self._unconfirmed = False  # nothing held, or the hold ran out on calm epochs
-            return False
-        if not decision.anomalous:
-            return self._unconfirmed  # the hold bridging calm epochs after the onset
-        if self._unconfirmed:
-            self._unconfirmed = False  # a second flagged epoch: the anomaly goes on
-            return False
-        self._unconfirmed = decision.score < self.config.confirm_score
-        return self._unconfirmed
 
     def _stepped(self, gps: tuple[float, float]) -> bool:
         """The GPS displacement jumped from the previous fix's: no car accelerates like
@@ -451,33 +370,9 @@ class Monitor:
         return (math.hypot(gps[0] - prev[0], gps[1] - prev[1])
                 > JUMP_SCORE * self.detector.calibration.displacement_threshold_m)
 
-    def _hold(self, decision: Decision, stepped: bool, blind: bool = False) -> AttackType:
-        """The alarm-hold state machine; returns the attack type to report."""
-        if self.config.hold_clear_epochs <= 0:
-            return decision.attack
-        if decision.anomalous:
-            if self._latched is AttackType.NONE or (decision.static and self._latched is
-                                                    AttackType.SMALL_BIAS):
-                self._latched = decision.attack
-            self._calm_epochs = 0
-            return self._latched
-        if self._latched is AttackType.NONE:
-            return AttackType.NONE
-        calm = decision.score < self.config.clear_score
-        if calm and blind and not stepped:
-            return self._latched
-        self._calm_epochs = self._calm_epochs + 1 if calm else 0
-        # the hold bridges a smooth attack's small errors; a calm fix that the GPS stepped
-        # into (the spoofer letting go, the receiver back on the truth) has nothing to bridge
-        if self._calm_epochs >= self.config.hold_clear_epochs or (calm and stepped):
-            self._latched = AttackType.NONE
-            return AttackType.NONE
-        return self._latched
-
     def _lose_gps(self, motion: EpochMotion) -> None:
         self._last_fix = None
-        if self._steps is not None:
-            self._steps.reset()
+        self.alarm.forget_steps()
         if not motion.stationary:
             self.reference.forget_heading()
         self._reset_pending()
@@ -487,6 +382,19 @@ class Monitor:
         self._pending_distance_m = 0.0
         self._pending_s = 0.0
         self._pending_speed_sum = 0.0
+
+
+def alarm_policy(cal: Calibration, config: MonitorConfig) -> AlarmPolicy:
+    """The alarm policy of ``cal``'s receiver class under ``config``: a receiver whose clean
+    steps jump back holds steps back, any other confirms marginal onsets."""
+    latching = config.consistency is not None
+    agree_s = config.consistency.agree_s if config.consistency is not None else 0.0
+    clear_z = config.consistency.clear_z if config.consistency is not None else 0.0
+    return AlarmPolicy(hold_clear_epochs=config.hold_clear_epochs,
+                       clear_score=config.clear_score, latching=latching,
+                       step_revert_s=cal.step_revert_s, step_tolerance_m=step_tolerance_m(cal),
+                       confirm_score=config.confirm_score, agree_s=agree_s, clear_z=clear_z,
+                       moving_mps=cal.moving_speed_mps)
 
 
 class _Standstill:
@@ -544,57 +452,33 @@ MOTION_MAX_STEP_S = 0.15
 """... and restarts when two fixes are further apart than this."""
 
 
-TURN_MIN_DEG = 5.0
-"""A horizon disagreement this far off in direction, at about the same length, is a turn."""
-
-
-def _drift_type(v: Verdict, result: ConsistencyResult) -> AttackType:
-    """The type of an alarm the horizons raised, from the shape of the firing horizon's
-    disagreement (as the per-epoch ``Detector._classify`` does for one epoch): the fake
-    turn keeps the length and changes the direction, an overshoot falls short, a stop moves
-    a standing car; anything else — a drift — is small-bias."""
-    fired = next(h for h in result.horizons if h.horizon_s == result.horizon_s)
-    gps_len = math.hypot(*fired.gps_en)
-    dr_len = math.hypot(*fired.dead_reckoned_en)
-    if v.sensor_speed_mps < MOVING_MPS <= v.gps_speed_mps:
-        return AttackType.STOP
-    if gps_len > 0 and dr_len > 0:
-        angle = abs(math.remainder(math.atan2(fired.gps_en[1], fired.gps_en[0])
-                                   - math.atan2(fired.dead_reckoned_en[1],
-                                                fired.dead_reckoned_en[0]), math.tau))
-        if abs(gps_len - dr_len) <= 0.25 * fired.residual_m and angle >= math.radians(
-                TURN_MIN_DEG):
-            return AttackType.TURN_BY_TURN
-        if gps_len - dr_len < -0.75 * fired.residual_m:
-            return AttackType.OVERSHOOT
-    return AttackType.SMALL_BIAS
-
-
-def _with_consistency(v: Verdict, latched: AttackType, result: ConsistencyResult,
-                      cleared: str | None, step_held: bool) -> Verdict:
-    return _evolve(v, latched=latched, consistency_score=result.score,
-                   consistency_residual_m=result.residual_m,
-                   consistency_horizon_s=result.horizon_s, consistency_test=result.test,
-                   cleared=cleared, step_held=step_held)
-
-
-def _evolve(v: Verdict, **changes: Any) -> Verdict:
-    """``dataclasses.replace(v, **changes)`` without its per-call field introspection and
-    re-validation (it was a sixth of the core loop's time): a copy of ``v``'s fields with
-    ``changes`` over them. Only for fields ``Verdict`` has (``tests/test_detector.py``)."""
-    new = object.__new__(Verdict)
-    fields = new.__dict__
-    fields.update(v.__dict__)
-    fields.update(changes)
-    return new
+def _step_error(e: Errors, heading_known: bool) -> tuple[float, float]:
+    """GPS − predicted displacement (m); with no heading yet, the length check's error
+    along the GPS displacement (a standing car's is the displacement itself; a jump on
+    the move mostly shows along the track, and its return undoes it there)."""
+    gps = e.gps_en
+    if heading_known:
+        return (gps[0] - e.predicted_en[0], gps[1] - e.predicted_en[1])
+    length = math.hypot(*gps)
+    if length <= 0:
+        return (0.0, 0.0)
+    along = e.displacement_m * math.copysign(1.0, length - math.hypot(*e.predicted_en))
+    return (along * gps[0] / length, along * gps[1] / length)
 
 
 def _verdict(t_s: float, attack: AttackType, score: float, d: Decision, e: Errors,
-             heading_known: bool) -> Verdict:
+             heading_known: bool, step: AlarmStep, dropped: str | None) -> Verdict:
+    result = step.result
     return Verdict(t_s=t_s, attack=attack, score=score,
                    displacement_error_m=e.displacement_m, speed_error_mps=e.speed_mps,
                    epsilon_m=d.epsilon_m, deviation_m=d.deviation_m, static=d.static,
                    gps_speed_mps=e.gps_speed_mps, sensor_speed_mps=e.sensor_speed_mps,
                    gps_en=e.gps_en, predicted_en=e.predicted_en, heading_known=heading_known,
                    standstill_offset_m=e.standstill_offset_m,
-                   standstill_motion_m=e.standstill_motion_m)
+                   standstill_motion_m=e.standstill_motion_m, latched=step.alarm,
+                   consistency_score=result.score if result else 0.0,
+                   consistency_residual_m=result.residual_m if result else 0.0,
+                   consistency_horizon_s=result.horizon_s if result else 0.0,
+                   consistency_test=result.test if result else "",
+                   cleared=step.cleared or dropped, step_held=step.held,
+                   alarm_state=step.state)

@@ -48,7 +48,7 @@ class StepOutcome:
     """What one fix means for a held step."""
 
     held: bool
-    """This fix's anomaly (or the per-epoch hold after a jump back) raises no alarm."""
+    """This fix's anomaly raises no alarm."""
     jump_en: tuple[float, float] = (0.0, 0.0)
     """The position offset held (m, east/north): the horizons judge the fix less it."""
     raised: AttackType = AttackType.NONE
@@ -75,14 +75,14 @@ def _cancels(error_en: tuple[float, float], step_en: tuple[float, float],
 
 
 class StepHold:
-    """The state machine of the module docstring, one ``judge`` per fix."""
+    """The rule of the module docstring, one ``judge`` per fix: the guard of the alarm's
+    ``pending`` state for a receiver whose steps jump back (``core.alarm``)."""
 
     def __init__(self, revert_s: float, tolerance_m: float, max_steps: int = MAX_STEPS) -> None:
         self.revert_s = revert_s
         self.tolerance_m = tolerance_m
         self.max_steps = max_steps
         self._hold: _Hold | None = None
-        self._after_jump_back = False
 
     @property
     def holding(self) -> bool:
@@ -91,27 +91,23 @@ class StepHold:
     def reset(self) -> None:
         """Forget a held step (an alarm is up, the GPS or the sensors were lost)."""
         self._hold = None
-        self._after_jump_back = False
 
     def judge(self, t_s: float, error_en: tuple[float, float], flagged: bool,
-              anomalous: bool, attack: AttackType) -> StepOutcome:
-        """``flagged``: a displacement, speed or adaptive check fired on this fix;
-        ``anomalous``: the per-epoch verdict (also its alarm hold) is an attack of type
-        ``attack``; ``error_en``: GPS − predicted displacement (m)."""
+              attack: AttackType) -> StepOutcome:
+        """``flagged``: a displacement, speed or adaptive check fired on this fix, whose
+        per-epoch verdict is an attack of type ``attack``; ``error_en``: GPS − predicted
+        displacement (m)."""
         hold = self._hold
         if hold is None:
             if flagged:
-                self._hold, self._after_jump_back = _Hold(t_s, error_en, error_en), False
+                self._hold = _Hold(t_s, error_en, error_en)
                 return StepOutcome(True, error_en)
-            if self._after_jump_back and anomalous:
-                return StepOutcome(True)  # the per-epoch alarm hold after a jump back
-            self._after_jump_back = False
             return StepOutcome(False)
         if flagged:
             # back where it was before the hold, or the latest step undone
             if (_cancels(error_en, hold.offset_en, self.tolerance_m)
                     or _cancels(error_en, hold.last_en, self.tolerance_m)):
-                self._hold, self._after_jump_back = None, True
+                self._hold = None
                 return StepOutcome(True, jumped_back_after_s=t_s - hold.t_s)
             hold.steps += 1
             if hold.steps >= self.max_steps:
