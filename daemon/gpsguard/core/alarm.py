@@ -1,6 +1,7 @@
 """The alarm: one state machine over the per-epoch checks and the consistency horizons.
 
-The monitor computes the errors and the evidence; this machine decides. Its states:
+The monitor computes the errors and the evidence; this machine decides. Its states
+(``AlarmState``), each entered with its reason:
 
 - ``calm``: no alarm;
 - ``pending``: an anomaly is held back — a position step that may jump back (a consumer
@@ -8,14 +9,20 @@ The monitor computes the errors and the evidence; this machine decides. Its stat
   flagged epoch. The per-epoch verdict stands, no alarm is raised;
 - ``raised``: the spoofing alarm, raised by the per-epoch checks or by the horizons;
 - ``clearing``: raised, and the GPS agrees with the track dead-reckoned from the onset;
-  after ``agree_s`` of agreement the alarm clears (back to ``calm``, with the reason).
+  after ``agree_s`` of agreement the alarm clears (``calm``);
+- ``unverified``: the alarm ended because nothing could vouch for it any more: the
+  per-epoch checks are calm, the horizons (the slow reference, frozen since the onset) no
+  longer fail by ``clear_z`` times their thresholds, and the track's own error bound has
+  grown past the largest disagreement it measured — the reference is older than it can
+  vouch for. Not the spoofing alarm; it ends after ``vouch_s`` (the longest horizon, on
+  fixes after the re-anchoring) or when new evidence raises the alarm again.
 
-Every fix goes through ``update``; the per-epoch checks' hold, which carries a flagged
-epoch's type across up to ``hold_clear_epochs`` calm ones (the verdict's ``attack``), is
-its first step, ``hold_epoch``, taken before the monitor's reference learns from the fix.
-How an onset is held back is the receiver's ``AlarmPolicy``: a receiver whose clean steps
-jump back (``Calibration.step_revert_s`` > 0) holds steps; otherwise a marginal onset
-waits for confirmation.
+The per-epoch checks' hold, which carries a flagged epoch's type across up to
+``hold_clear_epochs`` calm ones (the verdict's ``attack``), is the first step of a fix,
+``hold_epoch``, taken before the monitor's reference learns from it; ``update`` is the
+second and decides the state. How an onset is held back is the receiver's
+``AlarmPolicy``: a receiver whose clean steps jump back (``Calibration.step_revert_s`` > 0)
+holds steps; any other confirms marginal onsets.
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from gpsguard.core.consistency import ConsistencyResult
+from gpsguard.core.consistency import ConsistencyCalibration, ConsistencyResult, wander_var_m2
 from gpsguard.core.detector import AttackType, Decision, classify
 from gpsguard.core.steps import StepHold
 
@@ -49,6 +56,7 @@ class AlarmState(enum.Enum):
     PENDING = "pending"
     RAISED = "raised"
     CLEARING = "clearing"
+    UNVERIFIED = "unverified"
 
 
 @dataclass(frozen=True)
@@ -69,6 +77,41 @@ class AlarmPolicy:
     agree_s: float = 3.0
     clear_z: float = 3.0
     moving_mps: float = 0.5
+    track: TrackModel | None = None
+    """The latched track's error bound (None: the alarm is never ``unverified``)."""
+    vouch_s: float = 0.0
+    """``unverified`` lasts this long on a re-anchored reference (the longest horizon)."""
+
+
+@dataclass(frozen=True)
+class TrackModel:
+    """The expected error of the track dead-reckoned from the onset with the monitor's
+    reference, per axis: σ² = σ_start² + 2·σ_gps² + wander(age) + (σ_s·d)². The reference
+    goes on learning its heading and gyro bias from the per-epoch-clean GPS displacements
+    while the alarm is up (a held offset does not disturb them), so what grows is the
+    receiver's wandering error between the track's start and now, and the odometer's
+    scale error over the distance d driven since."""
+
+    gps_noise_m: float
+    wander_sigma_m: float
+    wander_tau_s: float
+    scale_sigma: float
+    """σ of the odometer distance per metre (the speed scale's error)."""
+    sigmas: float = 3.0
+    """The bound is this many σ (``ConsistencyConfig.clear_sigmas``)."""
+
+    @classmethod
+    def of(cls, calibration: ConsistencyCalibration, sigmas: float) -> TrackModel:
+        """The receiver's noise and wander, and the odometer's scale error, as calibrated."""
+        model, odometer = calibration.model, calibration.odometer
+        scale = max(model.distance_sigma, odometer.distance_sigma if odometer else 0.0)
+        return cls(model.gps_noise_m, model.markov_sigma_m, model.markov_tau_s, scale, sigmas)
+
+    def bound_m(self, start_sigma_m: float, age_s: float, distance_m: float) -> float:
+        return self.sigmas * math.sqrt(
+            start_sigma_m ** 2 + 2.0 * self.gps_noise_m ** 2
+            + wander_var_m2(self.wander_sigma_m, self.wander_tau_s, age_s)
+            + (self.scale_sigma * distance_m) ** 2)
 
 
 @dataclass(frozen=True)
@@ -76,6 +119,12 @@ class TrackAgreement:
     agrees: bool
     residual_m: float
     tolerance_m: float
+    peak_m: float = 0.0
+    """The largest residual since the track started."""
+    distance_m: float = 0.0
+    """Distance dead-reckoned since the track started."""
+    start_sigma_m: float = 0.0
+    """σ of where the track started."""
 
 
 @dataclass(frozen=True)
@@ -104,6 +153,7 @@ class AlarmStep:
     """What the machine decided for one fix."""
 
     state: AlarmState
+    reason: str
     alarm: AttackType
     """The latched alarm's type (NONE: none latched)."""
     held: bool
@@ -114,7 +164,7 @@ class AlarmStep:
     """On ``raised_now``: the horizons' result the track restarts from (None: the last
     clean fix)."""
     cleared: str | None = None
-    """Set on the fix that cleared the alarm: why."""
+    """Set on the fix that ended the alarm (``calm`` or ``unverified``): why."""
 
 
 class AlarmMachine:
@@ -122,24 +172,27 @@ class AlarmMachine:
 
     def __init__(self, policy: AlarmPolicy) -> None:
         self.policy = policy
+        self.state = AlarmState.CALM
+        self.reason = ""
+        """Why the machine is in its state."""
         self.alarm = AttackType.NONE
         self.epoch_attack = AttackType.NONE
         """The per-epoch hold's type (NONE: no flagged epoch being carried)."""
         self._calm_epochs = 0
         self._by_horizons = False
         self._agree_s = 0.0
+        self._unvouched_s = 0.0
+        self._track_t0_s = 0.0
+        self._unverified_s: float | None = None
+        """When the alarm went ``unverified`` (None: it did not, or that ended)."""
+        self._unverified_reason = ""
+        self._raised_reason = ""
         self._steps = (StepHold(policy.step_revert_s, policy.step_tolerance_m)
                        if policy.latching and policy.step_revert_s > 0 else None)
         self._after_jump_back = False
         """A step jumped back: the per-epoch hold still carrying it is held back too."""
         self._unconfirmed = False
         """A marginal first anomaly waits for a second flagged epoch."""
-
-    @property
-    def state(self) -> AlarmState:
-        if self.alarm is not AttackType.NONE:
-            return AlarmState.CLEARING if self._agree_s > 0.0 else AlarmState.RAISED
-        return AlarmState.CALM
 
     def hold_epoch(self, decision: Decision, stepped: bool, blind: bool) -> AttackType:
         """The per-epoch hold; returns the attack type to report for this epoch."""
@@ -165,10 +218,13 @@ class AlarmMachine:
         return self.epoch_attack
 
     def update(self, ev: Evidence) -> AlarmStep:
-        """Hold, raise or clear the alarm for one fix."""
+        """Hold, raise or end the alarm for one fix."""
         if ev.horizons is None:  # the per-epoch verdict, with its hold, is the alarm
-            return AlarmStep(AlarmState.CALM if ev.attack is AttackType.NONE
-                             else AlarmState.RAISED, AttackType.NONE, False)
+            if ev.attack is AttackType.NONE:
+                self._enter(AlarmState.CALM, "the per-epoch checks are calm")
+            else:
+                self._enter(AlarmState.RAISED, f"the per-epoch checks: {ev.attack.label}")
+            return self._step(AttackType.NONE, False)
         anomalous = ev.attack is not AttackType.NONE
         held, jump, raised = self._hold_step(ev, anomalous)
         if self._steps is None:
@@ -177,28 +233,60 @@ class AlarmMachine:
         if self.alarm is AttackType.NONE:
             return self._raise(ev, result, held, raised, anomalous)
         cleared = self._clear(ev, result, anomalous)
-        return AlarmStep(self.state, self.alarm, False, result, cleared=cleared)
+        return self._step(self.alarm, False, result, cleared=cleared)
+
+    def _step(self, alarm: AttackType, held: bool, result: ConsistencyResult | None = None,
+              raised_now: bool = False, track_from: ConsistencyResult | None = None,
+              cleared: str | None = None) -> AlarmStep:
+        return AlarmStep(self.state, self.reason, alarm, held, result, raised_now, track_from,
+                         cleared)
+
+    def _enter(self, state: AlarmState, reason: str) -> None:
+        if state is not self.state:
+            self.state, self.reason = state, reason
 
     def _raise(self, ev: Evidence, result: ConsistencyResult, held: bool,
                raised: AttackType, anomalous: bool) -> AlarmStep:
         per_epoch = anomalous and not held
         if raised is not AttackType.NONE:
             self.alarm, self._by_horizons = raised, False
-            track_from = None
+            track_from, reason = None, "a held step went on: the per-epoch checks flag on"
         elif per_epoch or result.alarm:
             self.alarm = ev.attack if per_epoch else horizon_type(
                 result, ev.gps_speed_mps, ev.sensor_speed_mps, self.policy.moving_mps)
             self._by_horizons = not per_epoch
             track_from = None if anomalous else result
+            reason = (f"the per-epoch checks: {ev.attack.label}" if per_epoch else
+                      f"the {result.horizon_s:.0f} s horizon's {result.test} test")
         else:
-            return AlarmStep(AlarmState.PENDING if held else AlarmState.CALM,
-                             AttackType.NONE, held, result)
-        self._agree_s = 0.0
-        return AlarmStep(self.state, self.alarm, False, result, raised_now=True,
-                         track_from=track_from)
+            self._after_calm(ev.t_s, held)
+            return self._step(AttackType.NONE, held, result)
+        fired = (next(h for h in result.horizons if h.horizon_s == result.horizon_s)
+                 if track_from is not None else None)
+        self._track_t0_s = ev.t_s - (fired.age_s if fired is not None else ev.dt_s)
+        self._agree_s = self._unvouched_s = 0.0
+        self._unverified_s = None
+        self.state = AlarmState.RAISED
+        self.reason = self._raised_reason = reason
+        return self._step(self.alarm, False, result, raised_now=True, track_from=track_from)
+
+    def _after_calm(self, t_s: float, held: bool) -> None:
+        """No alarm: ``pending``, ``unverified`` until its time is up, or ``calm``."""
+        if held:
+            self._enter(AlarmState.PENDING, "a step that may jump back" if self._steps
+                        else "a marginal first anomaly, awaiting a second flagged epoch")
+        elif self._unverified_s is None:
+            if self.state is AlarmState.PENDING:
+                self._enter(AlarmState.CALM, "the held onset ended without an alarm")
+        elif t_s - self._unverified_s < self.policy.vouch_s - 1e-9:
+            self._enter(AlarmState.UNVERIFIED, self._unverified_reason)
+        else:
+            self._unverified_s = None
+            self._enter(AlarmState.CALM, f"re-anchored {self.policy.vouch_s:.0f} s ago: "
+                        "the horizons vouch again")
 
     def _clear(self, ev: Evidence, result: ConsistencyResult, anomalous: bool) -> str | None:
-        """While raised: refine the type, count the agreement; the reason if it clears."""
+        """While raised: refine the type, count the agreement; the reason if it ends."""
         if self._by_horizons and anomalous and ev.attack is not AttackType.SMALL_BIAS:
             # the per-epoch checks see its shape now: an attack the horizons caught early
             self.alarm, self._by_horizons = ev.attack, False
@@ -207,22 +295,61 @@ class AlarmMachine:
             # latched before any heading was known (a standstill since the start): there
             # is no track to dead-reckon once the car moves, so the per-epoch hold decides
             if ev.attack is AttackType.NONE:
-                self.alarm = AttackType.NONE
-                return ("no heading to dead-reckon the latched track with; the per-epoch "
-                        f"checks were calm for {self.policy.hold_clear_epochs} epochs")
+                return self._end(AlarmState.CALM, (
+                    "no heading to dead-reckon the latched track with; the per-epoch "
+                    f"checks were calm for {self.policy.hold_clear_epochs} epochs"))
             return None
         # both must agree: the track (learning reference: a held offset shows) and the
         # slow reference, frozen since the last clean fix (a drift that goes on shows);
         # the odometer's scale is learnt, not frozen: its check must pass outright
-        agrees = (track.agrees and result.z_score <= self.policy.clear_z
-                  and result.along_z_score <= 1.0 and not anomalous)
+        horizons_calm = (result.z_score <= self.policy.clear_z
+                         and result.along_z_score <= 1.0 and not anomalous)
+        agrees = track.agrees and horizons_calm
         self._agree_s = self._agree_s + ev.dt_s if agrees else 0.0
-        if self._agree_s < self.policy.agree_s - 1e-9:
+        if self._agree_s >= self.policy.agree_s - 1e-9:
+            return self._end(AlarmState.CALM, (
+                f"gps agrees with the dead-reckoned track for {self._agree_s:.1f} s "
+                f"(off by {track.residual_m:.2f} m, tolerance {track.tolerance_m:.2f} m; "
+                f"consistency z {result.z_score:.2f} of its threshold)"))
+        unverified = self._unvouched(ev, track, result, anomalous)
+        if unverified is not None:
+            return unverified
+        if self._agree_s > 0.0:
+            self._enter(AlarmState.CLEARING, "the gps agrees with the track")
+        else:
+            self._enter(AlarmState.RAISED, self._raised_reason)
+        return None
+
+    def _unvouched(self, ev: Evidence, track: TrackAgreement, result: ConsistencyResult,
+                   anomalous: bool) -> str | None:
+        """The reason the alarm goes ``unverified`` at this fix (None: something vouches
+        for it: the per-epoch checks, the along-track check, the horizons on a comparison
+        no older than the longest horizon the calibration judged, or the track telling the
+        disagreement)."""
+        model = self.policy.track
+        if model is None:
             return None
-        reason = (f"gps agrees with the dead-reckoned track for {self._agree_s:.1f} s "
-                  f"(off by {track.residual_m:.2f} m, tolerance {track.tolerance_m:.2f} m; "
-                  f"consistency z {result.z_score:.2f} of its threshold)")
-        self.alarm, self._agree_s = AttackType.NONE, 0.0
+        age_s = ev.t_s - self._track_t0_s
+        bound_m = model.bound_m(track.start_sigma_m, age_s, track.distance_m)
+        fired = next((h for h in result.horizons if h.horizon_s == result.horizon_s), None)
+        # the along-track check's scale is learnt, not frozen: it vouches at any age
+        horizons = result.along_z_score > 1.0 or (result.alarm and fired is not None
+                                                  and fired.age_s <= self.policy.vouch_s + 1e-6)
+        vouchless = not (anomalous or horizons or track.peak_m > bound_m)
+        self._unvouched_s = self._unvouched_s + ev.dt_s if vouchless else 0.0
+        if self._unvouched_s < self.policy.agree_s - 1e-9:
+            return None
+        self._unverified_s = ev.t_s
+        self._unverified_reason = (
+            f"unverified: the track dead-reckoned for {age_s:.0f} s may be off by "
+            f"{bound_m:.1f} m, no less than the {track.peak_m:.1f} m the gps was off it; "
+            f"no horizon of {self.policy.vouch_s:.0f} s or less fails, the per-epoch checks "
+            "are calm")
+        return self._end(AlarmState.UNVERIFIED, self._unverified_reason)
+
+    def _end(self, state: AlarmState, reason: str) -> str:
+        self.alarm, self._agree_s, self._unvouched_s = AttackType.NONE, 0.0, 0.0
+        self.state, self.reason = state, reason
         return reason
 
     def _hold_step(self, ev: Evidence, anomalous: bool
@@ -264,11 +391,12 @@ class AlarmMachine:
             self._steps.reset()
         self._after_jump_back = False
 
-    def drop(self) -> bool:
+    def drop(self, reason: str) -> bool:
         """The track is gone (sensors lost, a new GPS frame): forget every held onset and
         drop the alarm; whether one was up."""
         self.forget_steps()
         self._unconfirmed = False
         was = self.alarm is not AttackType.NONE
-        self.alarm, self._agree_s = AttackType.NONE, 0.0
+        self._unverified_s = None
+        self._end(AlarmState.CALM, reason)
         return was

@@ -8,18 +8,16 @@ dropped sentence) the predicted displacement is the sum over the consecutive win
 since the last fix. After a gap longer than ``max_gap_s`` there is nothing to compare
 with: the next fix only re-anchors, and on the move the heading is learnt anew.
 
-With ``MonitorConfig.consistency`` set (gpsguard's default) the monitor also runs the
-multi-horizon consistency check (``core.consistency``) and *latches* the alarm: once the
-per-epoch checks or the consistency check fire, the alarm stays until the GPS agrees with
-the track dead-reckoned from the last trusted fix for ``agree_s`` seconds. The Verdict
-keeps the per-epoch judgement (``attack``, the paper's sense) apart from the alarm
-(``alarm``: per-epoch or latched), and says why a latch cleared.
+The monitor computes the errors and the evidence; the alarm's state machine
+(``core.alarm``) decides. With ``MonitorConfig.consistency`` set (gpsguard's default) the
+evidence includes the multi-horizon consistency check (``core.consistency``) and the alarm
+latches. The Verdict keeps the per-epoch judgement (``attack``, the paper's sense) apart
+from the alarm (``alarm``, ``alarm_state``), and says why an alarm ended.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
@@ -34,6 +32,7 @@ from gpsguard.core.alarm import (
     AlarmStep,
     Evidence,
     TrackAgreement,
+    TrackModel,
 )
 from gpsguard.core.consistency import (
     SLOW_REFERENCE,
@@ -45,13 +44,13 @@ from gpsguard.core.consistency import (
 from gpsguard.core.detector import JUMP_SCORE, AttackType, Calibration, Decision, Detector, Errors
 from gpsguard.core.motion import EpochMotion
 from gpsguard.core.reference import OdometryReference, ReferenceConfig
-from gpsguard.core.steps import step_tolerance_m
+from gpsguard.core.standstill import Standstill
+from gpsguard.core.steps import step_error_en, step_tolerance_m
 
 
 @dataclass(frozen=True)
 class GpsFix:
     """A valid GPS position at the epoch's end, in the monitor's local east/north frame."""
-
     t_s: float
     east_m: float
     north_m: float
@@ -88,13 +87,13 @@ class Verdict:
     consistency_test: str = ""
     """The test that gave it: ``z``, ``cusum`` or ``along-track`` (the odometer) ("": none)."""
     cleared: str | None = None
-    """Set on the fix that cleared a latched alarm: why it cleared."""
+    """Set on the fix that ended a latched alarm: why."""
     step_held: bool = False
-    """The alarm is held back (see ``Monitor``): a position step that may be a multipath
-    jump, or a marginal first anomaly awaiting a second flagged epoch. The per-epoch
-    verdict stands, but it raises no alarm unless the step stays or the anomaly goes on."""
+    """The alarm is held back: ``alarm_state`` is ``pending`` (``core.alarm``)."""
     alarm_state: AlarmState = AlarmState.CALM
-    """The alarm's state (``core.alarm``) after this fix."""
+    """The alarm's state after this fix; ``unverified`` is not the spoofing alarm."""
+    alarm_reason: str = ""
+    """Why the alarm is in that state."""
 
     @property
     def anomalous(self) -> bool:
@@ -103,8 +102,7 @@ class Verdict:
 
     @property
     def alarm(self) -> bool:
-        """The alarm the monitor raises for this fix: the per-epoch verdict (unless a
-        step is held back) or a latch."""
+        """The spoofing alarm: the per-epoch verdict (unless held back) or a latch."""
         return (self.anomalous and not self.step_held) or self.latched is not AttackType.NONE
 
     @property
@@ -120,8 +118,7 @@ class MonitorConfig:
     trust_score: float = 0.5
     """A clean epoch teaches the heading/scale references only when its score is below this."""
     hold_clear_epochs: int = 0
-    """Alarm hold: once flagged, stay flagged (with the onset's type) until this many
-    consecutive epochs score below ``clear_score``. 0 = no hold, the paper's behaviour."""
+    """The per-epoch hold (``AlarmPolicy``); 0 = no hold, the paper's behaviour."""
     clear_score: float = 0.5
     standstill_settle_epochs: int = 5
     """Fixes averaged into the standstill anchor once the speedometer reads 0."""
@@ -131,30 +128,22 @@ class MonitorConfig:
     standstill_motion_fixes: int = 3
     crawl_mps: float = 2.0
     """Below this speed (and under half the displacement threshold per epoch) a calm epoch
-    does not count towards clearing the hold: it could not show the disagreement. Bounded
-    so that with coarse thresholds (metres, a consumer receiver) a hold still clears."""
+    does not count towards ending the per-epoch hold: it could not show the disagreement."""
     consistency: ConsistencyConfig | None = None
     """Multi-horizon consistency and alarm latching; None = off (per-epoch checks only)."""
     confirm_score: float = 0.0
-    """With consistency on: a first per-epoch anomaly scoring below this raises the alarm
-    only once a second epoch is flagged within the alarm hold (``hold_clear_epochs``). GPS
-    noise at the edge of a threshold flags one epoch alone; an attack goes on. 0 = every
-    anomaly alarms at once. Not used with the multipath step hold, which confirms every
-    step its own way."""
+    """With consistency on and no step hold: ``AlarmPolicy.confirm_score``."""
 
 
-PAPER = MonitorConfig()
-"""The method as published: every epoch judged on its own."""
+PAPER = MonitorConfig()  # the method as published: every epoch judged on its own
 GPSGUARD_EPOCH = MonitorConfig(hold_clear_epochs=3)
-"""The per-epoch checks plus a 0.3 s alarm hold (no flicker while the vehicle slows down
-under attack, and the GPS must agree again before the alarm clears); no consistency."""
+"""The per-epoch checks plus a 0.3 s alarm hold (no flicker); no consistency."""
 CONFIRM_SCORE = 1.5
 """gpsguard's ``confirm_score``: half as far again past the threshold as the threshold
 itself is from the clean mean; docs/detector.md, "Marginal onsets"."""
 GPSGUARD_LATCHED = MonitorConfig(hold_clear_epochs=3, consistency=ConsistencyConfig(),
                                  confirm_score=CONFIRM_SCORE)
-"""GPSGUARD_EPOCH plus the multi-horizon consistency check, alarm latching and the
-confirmation of marginal onsets."""
+"""GPSGUARD_EPOCH plus the horizons, alarm latching and confirmed marginal onsets."""
 GPSGUARD = GPSGUARD_LATCHED
 """gpsguard's default (the daemon, the demo, the ``gpsguard`` row of evaluate)."""
 
@@ -173,17 +162,8 @@ def receiver_learning(cal: Calibration) -> dict[str, float]:
 
 
 class Monitor:
-    """Detector + odometry reference + the alarm (``core.alarm``), driven epoch by epoch.
-    All state lives here: the monitor computes the errors and the evidence, the alarm's
-    state machine decides.
-
-    With consistency on and a calibration that saw position steps jump back on clean drives
-    (``Calibration.step_revert_s`` > 0: a consumer receiver's multipath), a per-epoch
-    anomaly that arrives as one step, with no alarm up, is *held back* (``core.steps``):
-    the verdict stands (``attack``), but the alarm waits until the step jumps back (no
-    alarm), the anomalies go on (the alarm), or ``step_revert_s`` passes (the horizons
-    judge the offset).
-    """
+    """Detector + odometry reference + consistency check + alarm, driven epoch by epoch.
+    All state lives here."""
 
     def __init__(self, detector: Detector, reference: OdometryReference | None = None,
                  config: MonitorConfig | None = None,
@@ -200,14 +180,14 @@ class Monitor:
                                  "the calibration's 'consistency' section")
             self.consistency = ConsistencyCheck(consistency, self.config.consistency,
                                                 replace(SLOW_REFERENCE, **receiver))
-        self.alarm = AlarmMachine(alarm_policy(detector.calibration, self.config))
+        self.alarm = AlarmMachine(alarm_policy(detector.calibration, self.config, consistency))
         self._dropped: str | None = None
         self.last_consistency: ConsistencyResult | None = None
         """The consistency check's result for the last verdict (per horizon)."""
         self._last_fix: GpsFix | None = None
         self._last_gps: tuple[float, tuple[float, float]] | None = None
         """(fix time, GPS displacement ending there) of the last compared fix."""
-        self._still = _Standstill()
+        self._still = Standstill()
         self._pending_en = [0.0, 0.0]
         self._pending_distance_m = 0.0
         self._pending_s = 0.0
@@ -226,16 +206,14 @@ class Monitor:
         if self.consistency is not None:
             self.consistency.advance(self.reference, motion.window_heading_rad, body_disp_m,
                                      motion.heading_change_rad, motion.duration_s,
-                                     motion.stationary, pred,
-                                     motion.speed_mps * motion.duration_s)
+                                     motion.stationary, pred, motion.speed_mps * motion.duration_s)
         if not motion.stationary:
-            self._still = _Standstill()
+            self._still = Standstill()
         if fix is None:
             if self._pending_s > self.config.max_gap_s:
                 self._lose_gps(motion)
             return None
-        settle = self.config.standstill_settle_epochs
-        # an anchor is only formed from fixes while no alarm is active
+        settle = self.config.standstill_settle_epochs  # an anchor only forms with no alarm
         anchor_ok = self.alarm.epoch_attack is AttackType.NONE or self._still.n >= settle
         still_offset, still_motion = 0.0, 0.0
         if motion.stationary:
@@ -278,7 +256,7 @@ class Monitor:
         if self.consistency is None:
             return
         self.consistency.reset()
-        if self.alarm.drop():
+        if self.alarm.drop(reason):
             self._dropped = reason
 
     def _judge(self, fix: GpsFix, still_offset_m: float, still_motion_m: float) -> Verdict:
@@ -305,7 +283,7 @@ class Monitor:
         attack = self.alarm.hold_epoch(decision, stepped, blind)
         if stepped:
             # the fixes jumped: a window across the jump measures the jump, not a crawl
-            self._still = _Standstill()
+            self._still = Standstill()
         elif decision.by_motion:
             # the fixes moved: where this standstill is can only be learnt afresh, but the
             # motion window stays (a fake drive-off ramping past a check keeps its alarm,
@@ -315,38 +293,40 @@ class Monitor:
             self.reference.learn(gps, pred, dt)
         score = decision.score if attack is decision.attack else max(decision.score, 1.0)
         heading_known = self.reference.heading_known
-        step = self.alarm.update(Evidence(
-            fix.t_s, dt, decision, attack, _step_error(errors, heading_known), gps_speed,
-            sensor_speed, self._horizons(fix) if self.consistency is not None else None,
-            self._track(fix) if self.consistency is not None else None))
+        horizons, track = (self._consistency_evidence(fix) if self.consistency is not None
+                           else (None, None))
+        step = self.alarm.update(Evidence(fix.t_s, dt, decision, attack,
+                                          step_error_en(errors, heading_known), gps_speed,
+                                          sensor_speed, horizons, track))
         if self.consistency is not None:
             self._follow_alarm(fix, step, decision, attack)
         return _verdict(fix.t_s, attack, score, decision, errors, heading_known, step,
                         self.take_clear_reason())
 
-    def _horizons(self, fix: GpsFix) -> Callable[[tuple[float, float]], ConsistencyResult]:
-        assert self.consistency is not None
+    def _consistency_evidence(self, fix: GpsFix) -> tuple[
+            Callable[[tuple[float, float]], ConsistencyResult], Callable[[], TrackAgreement | None]]:
+        """The horizons' judgement of ``fix`` less a step's jump; its latched track's."""
         check, max_gap_s = self.consistency, self.config.max_gap_s
+        assert check is not None
 
-        def judge(jump_en: tuple[float, float]) -> ConsistencyResult:
+        def horizons(jump_en: tuple[float, float]) -> ConsistencyResult:
             return check.judge(fix.t_s, fix.east_m - jump_en[0], fix.north_m - jump_en[1],
                                max_gap_s)
-        return judge
 
-    def _track(self, fix: GpsFix) -> Callable[[], TrackAgreement | None]:
-        assert self.consistency is not None
-        check = self.consistency
-
-        def agreement() -> TrackAgreement | None:
+        def track() -> TrackAgreement | None:
             if not check.reference.heading_known:
                 return None
-            return TrackAgreement(*check.track_agrees(fix.east_m, fix.north_m))
-        return agreement
+            agrees, residual_m, tolerance_m = check.track_agrees(fix.east_m, fix.north_m)
+            t = check.track
+            return TrackAgreement(agrees, residual_m, tolerance_m, t.peak_residual_m,
+                                  t.distance_m, t.base_sigma_m) if t else TrackAgreement(
+                agrees, residual_m, tolerance_m, math.inf)
+        return horizons, track
 
     def _follow_alarm(self, fix: GpsFix, step: AlarmStep, decision: Decision,
                       attack: AttackType) -> None:
-        """The consistency check follows the alarm: its track restarts when it is raised,
-        it re-anchors when it clears, and it remembers and learns from clean fixes."""
+        """The check follows the alarm: its track restarts when raised, it re-anchors when
+        the alarm ends, and it remembers and learns from clean fixes."""
         assert self.consistency is not None and self.config.consistency is not None
         assert step.result is not None
         self.last_consistency = step.result
@@ -361,8 +341,7 @@ class Monitor:
                                 self.config.max_gap_s)
 
     def _stepped(self, gps: tuple[float, float]) -> bool:
-        """The GPS displacement jumped from the previous fix's: no car accelerates like
-        that (a receiver re-locking, a spoofer letting go, multipath)."""
+        """The GPS displacement jumped from the previous fix's: no car accelerates so."""
         assert self._last_fix is not None
         if self._last_gps is None or self._last_gps[0] != self._last_fix.t_s:
             return False
@@ -384,86 +363,22 @@ class Monitor:
         self._pending_speed_sum = 0.0
 
 
-def alarm_policy(cal: Calibration, config: MonitorConfig) -> AlarmPolicy:
+def alarm_policy(cal: Calibration, config: MonitorConfig,
+                 consistency: ConsistencyCalibration | None = None) -> AlarmPolicy:
     """The alarm policy of ``cal``'s receiver class under ``config``: a receiver whose clean
-    steps jump back holds steps back, any other confirms marginal onsets."""
-    latching = config.consistency is not None
-    agree_s = config.consistency.agree_s if config.consistency is not None else 0.0
-    clear_z = config.consistency.clear_z if config.consistency is not None else 0.0
+    steps jump back holds steps back, any other confirms marginal onsets; the latched
+    track's error bound from the consistency calibration's receiver and odometer."""
+    checks = config.consistency
+    track = (TrackModel.of(consistency, checks.clear_sigmas)
+             if checks is not None and consistency is not None else None)
+    vouch_s = max((h.horizon_s for h in consistency.horizons), default=0.0) if consistency else 0.0
     return AlarmPolicy(hold_clear_epochs=config.hold_clear_epochs,
-                       clear_score=config.clear_score, latching=latching,
+                       clear_score=config.clear_score, latching=checks is not None,
                        step_revert_s=cal.step_revert_s, step_tolerance_m=step_tolerance_m(cal),
-                       confirm_score=config.confirm_score, agree_s=agree_s, clear_z=clear_z,
-                       moving_mps=cal.moving_speed_mps)
-
-
-class _Standstill:
-    """Where a standing car stopped: the mean of its first fixes after the speedometer read 0.
-
-    A car whose speedometer reads 0 cannot drive off, so every later fix of the standstill
-    must stay near that anchor; the mean of several fixes keeps the anchor's own noise low.
-    The anchor must allow for the crawl at both ends of a standstill (the wheel-speed
-    sensors read 0 below about 1 km/h), which a slow drive-off takes seconds to exceed; the
-    motion check (``motion``) compares fixes only ``window`` apart, so it allows the crawl's
-    speed, not its whole distance.
-    """
-
-    def __init__(self) -> None:
-        self.n = 0
-        self.east_sum = 0.0
-        self.north_sum = 0.0
-        self.recent: deque[GpsFix] = deque()
-
-    def offset(self, fix: GpsFix, settle: int) -> float:
-        if self.n < settle:
-            self.n += 1
-            self.east_sum += fix.east_m
-            self.north_sum += fix.north_m
-            return 0.0
-        return math.hypot(fix.east_m - self.east_sum / self.n, fix.north_m - self.north_sum / self.n)
-
-    def without_anchor(self) -> _Standstill:
-        """A standstill that keeps the recent fixes but forms its anchor again."""
-        fresh = _Standstill()
-        fresh.recent = self.recent
-        return fresh
-
-    def motion(self, fix: GpsFix, window_s: float, fixes: int) -> float:
-        """Distance (m) from the mean of the ``fixes`` fixes ``window_s`` before this one to
-        the mean of the newest ``fixes``; 0 until there are enough consecutive 0.1 s fixes."""
-        if self.recent and fix.t_s - self.recent[-1].t_s > MOTION_MAX_STEP_S:
-            self.recent.clear()  # a fix went missing (or a slower receiver): start again
-        self.recent.append(fix)
-        lag = round(window_s / MOTION_STEP_S)
-        if len(self.recent) > lag + fixes:
-            self.recent.popleft()
-        if len(self.recent) < lag + fixes:
-            return 0.0
-        newest = list(self.recent)[-fixes:]
-        earlier = list(self.recent)[:fixes]
-        east = sum(f.east_m for f in newest) - sum(f.east_m for f in earlier)
-        north = sum(f.north_m for f in newest) - sum(f.north_m for f in earlier)
-        return math.hypot(east, north) / fixes
-
-
-MOTION_STEP_S = 0.1
-"""The standstill motion check works on a fix per 0.1 s epoch ..."""
-MOTION_MAX_STEP_S = 0.15
-"""... and restarts when two fixes are further apart than this."""
-
-
-def _step_error(e: Errors, heading_known: bool) -> tuple[float, float]:
-    """GPS − predicted displacement (m); with no heading yet, the length check's error
-    along the GPS displacement (a standing car's is the displacement itself; a jump on
-    the move mostly shows along the track, and its return undoes it there)."""
-    gps = e.gps_en
-    if heading_known:
-        return (gps[0] - e.predicted_en[0], gps[1] - e.predicted_en[1])
-    length = math.hypot(*gps)
-    if length <= 0:
-        return (0.0, 0.0)
-    along = e.displacement_m * math.copysign(1.0, length - math.hypot(*e.predicted_en))
-    return (along * gps[0] / length, along * gps[1] / length)
+                       confirm_score=config.confirm_score,
+                       agree_s=checks.agree_s if checks else 0.0,
+                       clear_z=checks.clear_z if checks else 0.0,
+                       moving_mps=cal.moving_speed_mps, track=track, vouch_s=vouch_s)
 
 
 def _verdict(t_s: float, attack: AttackType, score: float, d: Decision, e: Errors,
@@ -481,4 +396,4 @@ def _verdict(t_s: float, attack: AttackType, score: float, d: Decision, e: Error
                    consistency_horizon_s=result.horizon_s if result else 0.0,
                    consistency_test=result.test if result else "",
                    cleared=step.cleared or dropped, step_held=step.held,
-                   alarm_state=step.state)
+                   alarm_state=step.state, alarm_reason=step.reason)

@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from gpsguard.core.detector import AttackType, Calibration
+from gpsguard.core.detector import AttackType, Calibration, Errors
 
 MAX_STEPS = 3
 """Flagged epochs that do not cancel the hold, counting the first, that raise the alarm."""
@@ -41,6 +41,20 @@ MAX_STEPS = 3
 def step_tolerance_m(cal: Calibration) -> float:
     """The clean bound a jump back must return within (the module docstring)."""
     return min(cal.displacement_threshold_m, cal.mu0_m + cal.epsilon_sigmas * cal.sigma0_m)
+
+
+def step_error_en(e: Errors, heading_known: bool) -> tuple[float, float]:
+    """GPS − predicted displacement (m); with no heading yet, the length check's error
+    along the GPS displacement (a standing car's is the displacement itself; a jump on
+    the move mostly shows along the track, and its return undoes it there)."""
+    gps = e.gps_en
+    if heading_known:
+        return (gps[0] - e.predicted_en[0], gps[1] - e.predicted_en[1])
+    length = math.hypot(*gps)
+    if length <= 0:
+        return (0.0, 0.0)
+    along = e.displacement_m * math.copysign(1.0, length - math.hypot(*e.predicted_en))
+    return (along * gps[0] / length, along * gps[1] / length)
 
 
 @dataclass(frozen=True)
