@@ -110,12 +110,16 @@ def load_detector(config: Config, with_consistency: bool
 
 def check_writable_dirs(config: Config) -> None:
     """``log.dir`` and ``state.dir`` exist (made if missing) and take a new file; otherwise
-    CannotCreateError (exit 73) naming the key and the path — at start, not at the first event."""
+    CannotCreateError (exit 73) naming the key and the path — at start, not at the first event.
+    A folder it makes gets the fault log's mode (0750, whatever the umask)."""
+    # imported here: gpsguard.faultlog's records import gpsguard.config, which imports this
+    from gpsguard.faultlog.files import make_dir
+
     for key, folder in (("log.dir", config.log.dir), ("state.dir", config.state.dir)):
         try:
             if os.path.lexists(folder) and not os.path.isdir(folder):
                 raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR))
-            os.makedirs(folder, exist_ok=True)
+            make_dir(Path(folder))
             with tempfile.TemporaryFile(dir=folder):
                 pass
         except OSError as exc:
