@@ -1,6 +1,6 @@
 """Measure the replayer's pacing drift: replay a long synthetic drive at real time.
 
-    python -m gpsguard_tools.replay_drift --minutes 60 --json out.json
+    python -m gpsguard_tools.replay_drift --minutes 60 --json-out out.json
 
 Frames go to a python-can virtual bus, NMEA to /dev/null. Lateness = actual send time −
 deadline, sampled once per second of drive time; drift = median lateness over the last
@@ -28,7 +28,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=60.0)
     parser.add_argument("--speed", type=float, default=1.0)
-    parser.add_argument("--json", default=None)
+    parser.add_argument("--json-out", default=None)
     args = parser.parse_args()
     drive = synthesize_drive(5150, args.minutes)
     track = gps_track(drive, 10.0)
@@ -55,8 +55,8 @@ def main() -> int:
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
     }
     print(json.dumps(result, indent=2))
-    if args.json:
-        with open(args.json, "w") as fh:
+    if args.json_out:
+        with open(args.json_out, "w") as fh:
             json.dump(result, fh, indent=2)
     return 0
 

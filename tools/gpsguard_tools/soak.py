@@ -1,6 +1,6 @@
 """The soak: a long synthetic drive replayed into the in-process daemon as fast as it keeps up.
 
-``python -m gpsguard_tools.soak --minutes 60 --speed 8 --json soak.json`` runs the demo's
+``python -m gpsguard_tools.soak --minutes 60 --speed 8 --json-out soak.json`` runs the demo's
 harness (``demo.run_events``: a python-can ``virtual`` bus, a pty as the GPS port, the
 replayer) on a ScaledClock ``--speed`` times faster than real time, streaming the drive's
 events lazily so that the harness itself holds nothing per event. Every ``--sample-s`` of
@@ -239,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="times real time (default 8; the replay must keep up)")
     parser.add_argument("--seed", type=int, default=60)
     parser.add_argument("--warmup-min", type=float, default=5.0)
-    parser.add_argument("--json", type=Path, help="write every figure here")
+    parser.add_argument("--json-out", type=Path, help="write every figure here")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="gpsguard-soak-") as tmp:
         figures = soak(args.minutes, args.speed, args.seed, Path(tmp), warmup_min=args.warmup_min)
@@ -249,8 +249,8 @@ def main(argv: list[str] | None = None) -> int:
     for block in figures["epoch_cpu_blocks"]:
         print(f"  epoch CPU from {block['from_min']:4.0f} min: median {block['median_ms']:.3f} ms,"
               f" p99 {block['p99_ms']:.3f} ms ({block['epochs']} epochs)")
-    if args.json is not None:
-        args.json.write_text(json.dumps(figures, indent=1) + "\n")
+    if args.json_out is not None:
+        args.json_out.write_text(json.dumps(figures, indent=1) + "\n")
     return 0
 
 
