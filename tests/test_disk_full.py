@@ -24,6 +24,7 @@ import pytest
 from gpsguard import faultlog
 from gpsguard.faultlog import FaultLog, read_log
 from gpsguard.frames import FrameCodec
+from gpsguard.runtime.can_gate import CAN_BEHIND_MAX_S, CAN_WAIT_S
 from gpsguard_tools.attacks import AttackSpec
 from gpsguard_tools.demo import demo_config_text, run_events
 from gpsguard_tools.replay import drive_events
@@ -145,7 +146,11 @@ def test_a_full_log_disk_costs_records_but_never_an_alert(tmp_path: Path,
     # each record written after lost ones says how many, and they add up)
     gaps = [r for r in after if "records_lost_before" in r]
     assert sum(r["records_lost_before"] for r in gaps) == lost
-    assert gaps[-1]["monotonic_s"] - result.start_s >= FULL_UNTIL_S
+    # the disk is freed on the replayer's clock, and a record is stamped with its epoch's time,
+    # which the daemon judges up to its CAN wait later: the last gap's record is the first
+    # written after the disk came back, so its epoch is at most that wait before it
+    latest_wait_s = CAN_WAIT_S + CAN_BEHIND_MAX_S
+    assert gaps[-1]["monotonic_s"] - result.start_s >= FULL_UNTIL_S - latest_wait_s
     assert [r["kind"] for r in after].count("clear") == 1  # the event's end was logged
     assert "faults.jsonl.1" in folder_files  # rotated while full, nothing deleted
     # STATUS counts them: LOG_LOST rises while full, and ends at the records plus the
