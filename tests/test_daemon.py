@@ -93,6 +93,19 @@ def test_status_at_1_hz_and_every_frame_passes_counter_and_crc(demo: ScenarioRes
 
 
 @pytest.mark.slow
+def test_status_and_alert_carry_the_alarm_machines_state_as_the_alarm_they_report(
+        demo: ScenarioResult) -> None:
+    latched = {2, 3}  # raised, clearing (docs/can-frames.md, ALARM_STATE)
+    for _, s in demo.capture.status:
+        assert bool(s["ALARM_LATCHED"]) == (int(s["ALARM_STATE"]) in latched)
+        assert (int(s["STATE"]) == DaemonState.SPOOFING) == bool(s["ALARM_LATCHED"]), s
+    active = {int(s["ALARM_STATE"]) for _, s in demo.capture.alerts if s["ACTIVE"]}
+    ended = {int(s["ALARM_STATE"]) for _, s in demo.capture.alerts if not s["ACTIVE"]}
+    # every alarm is raised, then clears through clearing (the GPS agrees for a while)
+    assert active == latched and ended == {0}, (active, ended)
+
+
+@pytest.mark.slow
 def test_a_gps_outage_reports_gps_unavailable_and_never_spoofing(tmp_path: Path) -> None:
     drive = synthesize_drive(77, 3.0)
 

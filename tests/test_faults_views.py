@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 from gpsguard.artifacts import bundled_path
 from gpsguard.commands import faults
 from gpsguard.config import load_config, load_dbc
+from gpsguard.core.alarm import AlarmState
 from gpsguard.core.detector import AttackType
 from gpsguard.core.geo import LocalFrame
 from gpsguard.core.monitor import Verdict
@@ -107,7 +108,7 @@ def write_event_log(folder: Path) -> str:
                            "score": 3.5, "displacement_error_m": 0.8, "speed_error_mps": 0.1,
                            "epsilon_m": 0.12, "thresholds": {"displacement_m": 0.23, "speed_mps": 2.6},
                            "gps_fix": onset_fix, "can": can_mapping(config.can),
-                           "freeze_frame": paths})
+                           "alarm_state": "raised", "freeze_frame": paths})
             if 1000 < k <= 1250:
                 log.write({"kind": "sample", "event_id": event_id, "monotonic_s": t,
                            "displacement_error_m": 0.8 + k / 1000, "threshold_m": 0.23,
@@ -118,7 +119,8 @@ def write_event_log(folder: Path) -> str:
         ff.poll(t)
     log.write({"kind": "clear", "event_id": event_id, "monotonic_s": 1012.5, "duration_s": 2.5,
                "time_utc": "2026-12-13T08:00:12.500Z", "attack_type": "turn_by_turn",
-               "max_score": 6.5, "cleared_because": "GPS agreed again for 3 epochs"})
+               "max_score": 6.5, "cleared_because": "GPS agreed again for 3 epochs",
+               "alarm_state": "calm"})
     log.write({"kind": "onset", "event_id": "20261213T090000Z-0000", "monotonic_s": 4600.0,
                "time_utc": "2026-12-13T09:00:00.000Z", "attack_type": "small_bias", "score": 1.2})
     return event_id
@@ -279,6 +281,7 @@ def test_faults_show_prints_a_summary_not_the_records(tmp_path: Path,
                                                  "(8.9×), adaptive bound μ + ε 0.17 m (ε 0.12 m)")
     assert fields["peak consistency score"] == "2.50 at +2.5 s (threshold 1)"
     assert fields["cleared because"] == "GPS agreed again for 3 epochs"
+    assert fields["alarm state"] == "raised at onset, calm at clear"
     assert fields["sample records"] == "25"
     size = (tmp_path / "freeze" / f"{event_id}.log").stat().st_size
     assert f"    freeze/{event_id}.log  {size} bytes" in lines
@@ -295,6 +298,7 @@ def test_faults_show_an_open_event_says_so(tmp_path: Path, capsys: pytest.Captur
     assert fields["clear (UTC)"] == "- (still open, or the clear was lost)"
     assert fields["duration"] == "open (0.0 s of records so far)"
     assert fields["cleared because"] == "-" and fields["position at onset"] == "-"
+    assert fields["alarm state"] == "- (not recorded)"
 
 
 def test_faults_show_json_prints_the_summary_and_the_records(
@@ -501,10 +505,12 @@ def test_sample_records_carry_the_scores_and_the_alarm_state(tmp_path: Path) -> 
                       speed_error_mps=0.1, epsilon_m=0.12, deviation_m=0.01, static=False,
                       gps_speed_mps=10.0, sensor_speed_mps=10.0, gps_en=(1.0, 0.0),
                       predicted_en=(1.0, 0.0), heading_known=True, latched=AttackType.SMALL_BIAS,
-                      consistency_score=1.7, consistency_residual_m=4.2)
+                      consistency_score=1.7, consistency_residual_m=4.2,
+                      alarm_state=AlarmState.CLEARING)
     recorder.sample(events.Event("E", AttackType.SMALL_BIAS, 9.0, 3.0), verdict)
     sample = read_log(tmp_path / "log").records[0]
     assert sample["anomalous"] is False and sample["latched"] is True
+    assert sample["alarm_state"] == "clearing"
     assert (sample["consistency_score"], sample["consistency_residual_m"]) == (1.7, 4.2)
     assert sample["adaptive_mu_m"] == monitor.detector.dbscan.mu
 

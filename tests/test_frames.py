@@ -9,6 +9,7 @@ import cantools
 import pytest
 
 from gpsguard.artifacts import bundled_path
+from gpsguard.core.alarm import AlarmState
 from gpsguard.core.detector import AttackType
 from gpsguard.frames import (
     ALERT,
@@ -24,20 +25,23 @@ from gpsguard.frames import (
 REPO_DBC = Path(__file__).resolve().parent.parent / "dbc" / "gpsguard.dbc"
 
 # the example of docs/can-frames.md, packed by hand from the layout table
-EXAMPLE_ALERT = bytes.fromhex("ce30d204c4121901")
-EXAMPLE_CRC_INPUT = bytes.fromhex("a00530d204c4121901")
+EXAMPLE_ALERT = bytes.fromhex("ba30d204c4121905")
+EXAMPLE_CRC_INPUT = bytes.fromhex("a00530d204c4121905")
+EXAMPLE_STATUS = bytes.fromhex("7140030000000b00")
 
 
 def send_alert(codec: FrameCodec, attack: AttackType = AttackType.OVERSHOOT,
                displacement_error_m: float = 12.34, speed_error_mps: float = 3.2,
-               epsilon_m: float = 0.75, score: float = 2.5, active: bool = True) -> can.Message:
-    return codec.alert(attack, displacement_error_m, speed_error_mps, epsilon_m, score, active)
+               epsilon_m: float = 0.75, score: float = 2.5, active: bool = True,
+               alarm_state: AlarmState = AlarmState.RAISED) -> can.Message:
+    return codec.alert(attack, displacement_error_m, speed_error_mps, epsilon_m, score, active,
+                       alarm_state)
 
 
 def send_status(codec: FrameCodec, state: DaemonState = DaemonState.GPS_UNAVAILABLE,
                 bad_nmea: int = 17, bad_can: int = 1234, dropped: int = 9, gps_fix: bool = False,
-                alarm_latched: bool = True, log_lost: int = 3) -> can.Message:
-    return codec.status(state, bad_nmea, bad_can, dropped, gps_fix, alarm_latched, log_lost)
+                alarm_state: AlarmState = AlarmState.RAISED, log_lost: int = 3) -> can.Message:
+    return codec.status(state, bad_nmea, bad_can, dropped, gps_fix, alarm_state, log_lost)
 
 
 def resent(msg: can.Message, arbitration_id: int) -> can.Message:
@@ -57,7 +61,7 @@ def test_crc8_j1850_matches_the_autosar_crc_library_vectors(data: str, crc: int)
 
 
 def test_frame_crc_covers_id_low_byte_id_high_byte_then_bytes_1_to_7() -> None:
-    assert frame_crc(0x5A0, EXAMPLE_ALERT) == crc8_j1850(EXAMPLE_CRC_INPUT) == 0xCE
+    assert frame_crc(0x5A0, EXAMPLE_ALERT) == crc8_j1850(EXAMPLE_CRC_INPUT) == 0xBA
 
 
 def test_alert_bytes_match_the_documented_layout() -> None:
@@ -69,7 +73,7 @@ def test_alert_round_trips() -> None:
     codec = FrameCodec()
     decoded = codec.decode(send_alert(codec))
     assert decoded == {
-        "CRC": 0xCE, "COUNTER": 0, "ATTACK_TYPE": AttackType.OVERSHOOT,
+        "CRC": 0xBA, "COUNTER": 0, "ATTACK_TYPE": AttackType.OVERSHOOT, "ALARM_STATE": 2,
         "DISPLACEMENT_ERROR": pytest.approx(12.34), "SPEED_ERROR": pytest.approx(3.2),
         "EPSILON": pytest.approx(0.75), "SCORE": pytest.approx(2.5), "ACTIVE": 1, "crc_ok": True,
     }
@@ -82,8 +86,25 @@ def test_status_round_trips() -> None:
     assert decoded.pop("CRC") == msg.data[0] == frame_crc(0x5A1, msg.data)
     assert decoded == {"COUNTER": 0, "STATE": DaemonState.GPS_UNAVAILABLE, "BAD_NMEA": 17,
                        "BAD_CAN": 1234, "DROPPED": 9, "GPS_FIX": 0, "ALARM_LATCHED": 1,
-                       "LOG_LOST": 3, "crc_ok": True}
+                       "ALARM_STATE": 2, "LOG_LOST": 3, "crc_ok": True}
     assert msg.data[7] == 3  # byte 7, as docs/can-frames.md lays it out
+
+
+def test_status_bytes_match_the_documented_example() -> None:
+    msg = send_status(FrameCodec(), DaemonState.SPOOFING, bad_nmea=3, bad_can=0, dropped=0,
+                      gps_fix=True, alarm_state=AlarmState.RAISED, log_lost=0)
+    assert bytes(msg.data) == EXAMPLE_STATUS
+
+
+@pytest.mark.parametrize(("state", "code", "latched"), [
+    (AlarmState.CALM, 0, 0), (AlarmState.PENDING, 1, 0), (AlarmState.RAISED, 2, 1),
+    (AlarmState.CLEARING, 3, 1)])
+def test_both_frames_send_the_alarm_state_by_its_documented_value(state: AlarmState, code: int,
+                                                                 latched: int) -> None:
+    codec = FrameCodec()
+    status = codec.decode(send_status(codec, alarm_state=state))
+    assert (status["ALARM_STATE"], status["ALARM_LATCHED"]) == (code, latched)
+    assert codec.decode(send_alert(codec, alarm_state=state))["ALARM_STATE"] == code
 
 
 def test_values_are_quantised_to_the_nearest_step() -> None:

@@ -24,6 +24,7 @@ from cantools.database.can import Database, Signal
 from cantools.database.can import Message as DbcMessage
 
 from gpsguard.artifacts import bundled_path
+from gpsguard.core.alarm import AlarmState
 from gpsguard.core.detector import AttackType
 from gpsguard.errors import BadInputError
 
@@ -41,6 +42,12 @@ CRC8_J1850_INIT = 0xFF
 CRC8_J1850_XOR_OUT = 0xFF
 
 SignalValues = dict[str, float | int | bool]
+
+ALARM_STATE_CODES = {AlarmState.CALM: 0, AlarmState.PENDING: 1, AlarmState.RAISED: 2,
+                     AlarmState.CLEARING: 3}
+"""The alarm's states as ALERT and STATUS send them (``ALARM_STATE``)."""
+LATCHED_STATES = (AlarmState.RAISED, AlarmState.CLEARING)
+"""The states STATUS.ALARM_LATCHED is 1 in."""
 
 
 class DaemonState(IntEnum):
@@ -155,9 +162,12 @@ class FrameCodec:
         return int(self._db.get_message_by_name(STATUS).frame_id)
 
     def alert(self, attack: AttackType, displacement_error_m: float, speed_error_mps: float,
-              epsilon_m: float, score: float, active: bool) -> can.Message:
-        """GPSGUARD_ALERT: errors and ε in m (speed error in m/s), score dimensionless."""
+              epsilon_m: float, score: float, active: bool,
+              alarm_state: AlarmState) -> can.Message:
+        """GPSGUARD_ALERT: errors and ε in m (speed error in m/s), score dimensionless;
+        ``alarm_state`` after the last judged fix."""
         return self._protected(ALERT, {
+            "ALARM_STATE": ALARM_STATE_CODES[alarm_state],
             "ATTACK_TYPE": int(attack),
             "DISPLACEMENT_ERROR": displacement_error_m,
             "SPEED_ERROR": speed_error_mps,
@@ -167,15 +177,17 @@ class FrameCodec:
         })
 
     def status(self, state: DaemonState, bad_nmea: int, bad_can: int, dropped: int,
-               gps_fix: bool, alarm_latched: bool, log_lost: int = 0) -> can.Message:
-        """GPSGUARD_STATUS: the counts since start saturate at their field's maximum."""
+               gps_fix: bool, alarm_state: AlarmState, log_lost: int = 0) -> can.Message:
+        """GPSGUARD_STATUS: the counts since start saturate at their field's maximum;
+        ``ALARM_LATCHED`` follows ``alarm_state``."""
         return self._protected(STATUS, {
             "STATE": int(state),
             "BAD_NMEA": bad_nmea,
             "BAD_CAN": bad_can,
             "DROPPED": dropped,
             "GPS_FIX": int(gps_fix),
-            "ALARM_LATCHED": int(alarm_latched),
+            "ALARM_LATCHED": int(alarm_state in LATCHED_STATES),
+            "ALARM_STATE": ALARM_STATE_CODES[alarm_state],
             "LOG_LOST": log_lost,
         })
 

@@ -153,6 +153,14 @@ def _peak_lines(peaks: dict[str, Any]) -> list[str]:
     return lines or ["  peaks                    - (no errors recorded)"]
 
 
+def _states(states: dict[str, str | None]) -> str:
+    """The alarm machine's state at the onset and at the clear (core/alarm.py's names)."""
+    onset, clear = states["onset"], states["clear"]
+    if onset is None and clear is None:
+        return "- (not recorded)"
+    return f"{onset or '-'} at onset, {clear or '-'} at clear"
+
+
 def format_summary(s: dict[str, Any]) -> str:
     """``faults show``'s text: a few lines an engineer reads top to bottom."""
     position = s["position"]
@@ -168,6 +176,7 @@ def format_summary(s: dict[str, Any]) -> str:
              "  position at onset        " + ("-" if position is None else
                                               f"{position['lat_deg']:.6f}, {position['lon_deg']:.6f}"),
              f"  latched at onset         {latched}",
+             f"  alarm state              {_states(s['alarm_state'])}",
              f"  max per-epoch score      {'-' if score is None else f'{score:.2f}'} (threshold 1)",
              *_peak_lines(s["peaks"]),
              f"  cleared because          {s['cleared_because'] or '-'}",

@@ -138,6 +138,8 @@ def summarize(event: Event, directory: Path) -> dict[str, Any]:
         "last_record_s": max(series.t_s) if series.t_s else None,
         "position": _position(onset),
         "latched": onset.get("latched") if isinstance(onset.get("latched"), bool) else None,
+        "alarm_state": {"onset": _text(onset.get("alarm_state")),
+                        "clear": _text(clear.get("alarm_state"))},
         "max_score": event.max_score,
         "peaks": peaks,
         "cleared_because": _text(clear.get("cleared_because")),

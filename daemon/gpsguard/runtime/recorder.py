@@ -70,6 +70,7 @@ class FaultRecorder:
                         "adaptive_mu_m": self.monitor.detector.dbscan.mu,
                         "score": verdict.score, "anomalous": verdict.anomalous,
                         "latched": verdict.latched is not AttackType.NONE,
+                        "alarm_state": verdict.alarm_state.value,
                         "consistency_score": verdict.consistency_score,
                         "consistency_residual_m": verdict.consistency_residual_m})
 
@@ -103,6 +104,7 @@ class FaultRecorder:
             "sensor_speed_mps": verdict.sensor_speed_mps, "gps_speed_mps": verdict.gps_speed_mps,
             "heading_known": verdict.heading_known, "can": self.mapping,
             "latched": verdict.latched is not AttackType.NONE,
+            "alarm_state": verdict.alarm_state.value,
             "consistency": {"score": verdict.consistency_score,
                             "residual_m": verdict.consistency_residual_m,
                             "horizon_s": verdict.consistency_horizon_s,

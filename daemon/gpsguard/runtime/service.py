@@ -23,6 +23,7 @@ from typing import Any, Protocol, assert_never
 
 import can
 
+from gpsguard.core.alarm import AlarmState
 from gpsguard.core.monitor import Verdict
 from gpsguard.faultlog import utc_iso
 from gpsguard.frames import DaemonState, FrameCodec
@@ -357,7 +358,7 @@ class Daemon:
         # the frame saturates large values itself; a NaN (no estimate) goes out as 0
         disp, speed, eps, score = (v if math.isfinite(v) else 0.0 for v in (
             verdict.displacement_error_m, verdict.speed_error_mps, verdict.epsilon_m, verdict.score))
-        return self.codec.alert(attack, disp, speed, eps, score, active)
+        return self.codec.alert(attack, disp, speed, eps, score, active, verdict.alarm_state)
 
     def _status(self) -> can.Message:
         if self.states.state != self._reported:
@@ -368,7 +369,11 @@ class Daemon:
         return self.codec.status(self.states.state, self.nmea.stats.bad_sentences,
                                  self.decoder.bad_total, self.mailbox.dropped + self.inbox.dropped,
                                  self.states.gps_fix(self.clock.monotonic()),
-                                 self.states.event is not None, self.recorder.lost)
+                                 self._alarm_state(), self.recorder.lost)
+
+    def _alarm_state(self) -> AlarmState:
+        """The alarm machine's state after the last judged fix (calm before any)."""
+        return self.last_verdict.alarm_state if self.last_verdict is not None else AlarmState.CALM
 
     def _send(self, msg: can.Message) -> None:
         try:
