@@ -19,7 +19,6 @@ keeps the per-epoch judgement (``attack``, the paper's sense) apart from the ala
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
@@ -30,7 +29,6 @@ from numpy.typing import NDArray
 from gpsguard.core.alarm import (
     AlarmMachine,
     AlarmPolicy,
-    AlarmState,
     AlarmStep,
     Evidence,
     TrackAgreement,
@@ -45,72 +43,9 @@ from gpsguard.core.consistency import (
 from gpsguard.core.detector import JUMP_SCORE, AttackType, Calibration, Decision, Detector, Errors
 from gpsguard.core.motion import EpochMotion
 from gpsguard.core.reference import OdometryReference, ReferenceConfig
+from gpsguard.core.standstill import Standstill
 from gpsguard.core.steps import step_tolerance_m
-
-
-@dataclass(frozen=True)
-class GpsFix:
-    """A valid GPS position at the epoch's end, in the monitor's local east/north frame."""
-
-    t_s: float
-    east_m: float
-    north_m: float
-
-
-@dataclass(frozen=True)
-class Verdict:
-    """The monitor's judgement of one GPS fix against the vehicle's own motion."""
-
-    t_s: float
-    attack: AttackType
-    score: float
-    displacement_error_m: float
-    speed_error_mps: float
-    epsilon_m: float
-    deviation_m: float
-    static: bool
-    gps_speed_mps: float
-    sensor_speed_mps: float
-    gps_en: tuple[float, float]
-    predicted_en: tuple[float, float]
-    heading_known: bool
-    standstill_offset_m: float = 0.0
-    standstill_motion_m: float = 0.0
-    """Distance the standing car's fixes moved over the motion window (0: not judged)."""
-    latched: AttackType = AttackType.NONE
-    """The latched alarm's type (NONE when no alarm is latched, or latching is off)."""
-    consistency_score: float = 0.0
-    """Multi-horizon score: above 1 the GPS left the dead-reckoned track (0 when off)."""
-    consistency_residual_m: float = 0.0
-    """Largest GPS − dead-reckoning distance over the horizons judged."""
-    consistency_horizon_s: float = 0.0
-    """The horizon that gave ``consistency_score``."""
-    consistency_test: str = ""
-    """The test that gave it: ``z``, ``cusum`` or ``along-track`` (the odometer) ("": none)."""
-    cleared: str | None = None
-    """Set on the fix that cleared a latched alarm: why it cleared."""
-    step_held: bool = False
-    """The alarm is held back (see ``Monitor``): a position step that may be a multipath
-    jump, or a marginal first anomaly awaiting a second flagged epoch. The per-epoch
-    verdict stands, but it raises no alarm unless the step stays or the anomaly goes on."""
-    alarm_state: AlarmState = AlarmState.CALM
-    """The alarm's state (``core.alarm``) after this fix."""
-
-    @property
-    def anomalous(self) -> bool:
-        """This epoch's displacement disagrees (the paper's per-epoch verdict)."""
-        return self.attack is not AttackType.NONE
-
-    @property
-    def alarm(self) -> bool:
-        """The alarm the monitor raises for this fix: the per-epoch verdict (unless a
-        step is held back) or a latch."""
-        return (self.anomalous and not self.step_held) or self.latched is not AttackType.NONE
-
-    @property
-    def alarm_attack(self) -> AttackType:
-        """The type to report for the alarm: the latch's (its onset type) or this epoch's."""
-        return self.latched if self.latched is not AttackType.NONE else self.attack
+from gpsguard.core.verdict import GpsFix, Verdict
 
 
 @dataclass(frozen=True)
@@ -207,7 +142,7 @@ class Monitor:
         self._last_fix: GpsFix | None = None
         self._last_gps: tuple[float, tuple[float, float]] | None = None
         """(fix time, GPS displacement ending there) of the last compared fix."""
-        self._still = _Standstill()
+        self._still = Standstill()
         self._pending_en = [0.0, 0.0]
         self._pending_distance_m = 0.0
         self._pending_s = 0.0
@@ -229,7 +164,7 @@ class Monitor:
                                      motion.stationary, pred,
                                      motion.speed_mps * motion.duration_s)
         if not motion.stationary:
-            self._still = _Standstill()
+            self._still = Standstill()
         if fix is None:
             if self._pending_s > self.config.max_gap_s:
                 self._lose_gps(motion)
@@ -305,7 +240,7 @@ class Monitor:
         attack = self.alarm.hold_epoch(decision, stepped, blind)
         if stepped:
             # the fixes jumped: a window across the jump measures the jump, not a crawl
-            self._still = _Standstill()
+            self._still = Standstill()
         elif decision.by_motion:
             # the fixes moved: where this standstill is can only be learnt afresh, but the
             # motion window stays (a fake drive-off ramping past a check keeps its alarm,
@@ -395,61 +330,6 @@ def alarm_policy(cal: Calibration, config: MonitorConfig) -> AlarmPolicy:
                        step_revert_s=cal.step_revert_s, step_tolerance_m=step_tolerance_m(cal),
                        confirm_score=config.confirm_score, agree_s=agree_s, clear_z=clear_z,
                        moving_mps=cal.moving_speed_mps)
-
-
-class _Standstill:
-    """Where a standing car stopped: the mean of its first fixes after the speedometer read 0.
-
-    A car whose speedometer reads 0 cannot drive off, so every later fix of the standstill
-    must stay near that anchor; the mean of several fixes keeps the anchor's own noise low.
-    The anchor must allow for the crawl at both ends of a standstill (the wheel-speed
-    sensors read 0 below about 1 km/h), which a slow drive-off takes seconds to exceed; the
-    motion check (``motion``) compares fixes only ``window`` apart, so it allows the crawl's
-    speed, not its whole distance.
-    """
-
-    def __init__(self) -> None:
-        self.n = 0
-        self.east_sum = 0.0
-        self.north_sum = 0.0
-        self.recent: deque[GpsFix] = deque()
-
-    def offset(self, fix: GpsFix, settle: int) -> float:
-        if self.n < settle:
-            self.n += 1
-            self.east_sum += fix.east_m
-            self.north_sum += fix.north_m
-            return 0.0
-        return math.hypot(fix.east_m - self.east_sum / self.n, fix.north_m - self.north_sum / self.n)
-
-    def without_anchor(self) -> _Standstill:
-        """A standstill that keeps the recent fixes but forms its anchor again."""
-        fresh = _Standstill()
-        fresh.recent = self.recent
-        return fresh
-
-    def motion(self, fix: GpsFix, window_s: float, fixes: int) -> float:
-        """Distance (m) from the mean of the ``fixes`` fixes ``window_s`` before this one to
-        the mean of the newest ``fixes``; 0 until there are enough consecutive 0.1 s fixes."""
-        if self.recent and fix.t_s - self.recent[-1].t_s > MOTION_MAX_STEP_S:
-            self.recent.clear()  # a fix went missing (or a slower receiver): start again
-        self.recent.append(fix)
-        lag = round(window_s / MOTION_STEP_S)
-        if len(self.recent) > lag + fixes:
-            self.recent.popleft()
-        if len(self.recent) < lag + fixes:
-            return 0.0
-        newest = list(self.recent)[-fixes:]
-        earlier = list(self.recent)[:fixes]
-        east = sum(f.east_m for f in newest) - sum(f.east_m for f in earlier)
-        north = sum(f.north_m for f in newest) - sum(f.north_m for f in earlier)
-        return math.hypot(east, north) / fixes
-
-
-MOTION_STEP_S = 0.1
-"""The standstill motion check works on a fix per 0.1 s epoch ..."""
-MOTION_MAX_STEP_S = 0.15
-"""... and restarts when two fixes are further apart than this."""
 
 
 def _step_error(e: Errors, heading_known: bool) -> tuple[float, float]:
