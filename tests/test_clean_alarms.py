@@ -1,41 +1,121 @@
-"""clean_alarms: each stretch of alarmed verdicts is one alarm, with its length, its raiser
-and how it ended — an alarm still up at the drive's end is not lost."""
+"""clean_alarms: each stretch of alarmed verdicts is one alarm, with the check that raised it
+(its figure against its threshold), when and why it cleared, and how long it lasted — an
+alarm still up at the drive's end lasts up to that end; evaluate reports the time under
+alarm and the longest alarm beside the count."""
 
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
+
+import pytest
 
 from gpsguard.core.alarm import AlarmState
-from gpsguard.core.detector import AttackType
-from gpsguard.core.monitor import Verdict
-from gpsguard_tools.clean_alarms import session_alarms
+from gpsguard.core.detector import AttackType, Calibration, Detector
+from gpsguard.core.monitor import Monitor, Verdict
+from gpsguard_tools import hdd
+from gpsguard_tools.clean_alarms import STILL_RAISED, AlarmListing, CleanAlarm, utc_text
+from gpsguard_tools.evaluate import CLEAN, ROWS, TaskResult, default_setup, run_task
+from gpsguard_tools.report import build_report, report_markdown
+from gpsguard_tools.synth import synthesize_drive
 
-CALM = Verdict(0.0, AttackType.NONE, 0.1, 0.01, 0.0, 0.2, 0.0, False, 10.0, 10.0, (1.0, 0.0),
+T0_S = 1_700_000_000.0
+CALM = Verdict(T0_S, AttackType.NONE, 0.1, 0.01, 0.0, 0.2, 0.0, False, 10.0, 10.0, (1.0, 0.0),
                (1.0, 0.0), True)
+CALIBRATION = Calibration(displacement_threshold_m=2.0, speed_threshold_mps=1.5, mu0_m=0.1,
+                          sigma0_m=0.05, n0=100)
 
 
 def _at(t_s: float, **changes: object) -> Verdict:
-    return replace(CALM, t_s=t_s, **changes)  # type: ignore[arg-type]
+    return replace(CALM, t_s=T0_S + t_s, **changes)  # type: ignore[arg-type]
 
 
-def test_each_alarmed_stretch_is_one_alarm_and_one_open_at_the_end_is_kept() -> None:
-    verdicts = [
-        _at(0.1),
-        # raised by a horizon, latched for 2 s, cleared with a reason
-        _at(0.2, latched=AttackType.SMALL_BIAS, consistency_test="cusum",
-            consistency_horizon_s=60.0, alarm_state=AlarmState.RAISED),
-        _at(2.2, latched=AttackType.SMALL_BIAS, alarm_state=AlarmState.RAISED),
-        _at(2.3, cleared="gps agrees with the dead-reckoned track"),
-        # a held step is no alarm
-        _at(3.0, attack=AttackType.TURN_BY_TURN, step_held=True),
-        # raised by the per-epoch checks, still up when the drive ends
-        _at(5.0, attack=AttackType.TURN_BY_TURN),
-        _at(9.0, latched=AttackType.TURN_BY_TURN),
-    ]
-    alarms = session_alarms("s", verdicts, t0_s=0.0)
+def _listed(verdicts: list[Verdict], end_s: float) -> list[CleanAlarm]:
+    listing = AlarmListing("s", T0_S, Monitor(Detector(CALIBRATION)))
+    for v in verdicts:
+        listing.add(v)
+    return listing.close(T0_S + end_s)
+
+
+VERDICTS = [
+    _at(0.1),
+    # raised by a horizon, latched for 2 s, cleared with a reason
+    _at(0.2, latched=AttackType.SMALL_BIAS, consistency_test="cusum", consistency_score=1.25,
+        consistency_horizon_s=60.0, consistency_residual_m=4.5, alarm_state=AlarmState.RAISED),
+    _at(2.2, latched=AttackType.SMALL_BIAS, alarm_state=AlarmState.RAISED),
+    _at(2.3, cleared="gps agrees with the dead-reckoned track"),
+    # a held step is no alarm
+    _at(3.0, attack=AttackType.TURN_BY_TURN, step_held=True),
+    # raised by the per-epoch displacement check, still up at the last verdict
+    _at(5.0, attack=AttackType.TURN_BY_TURN, displacement_error_m=3.0, score=1.5),
+    _at(9.0, latched=AttackType.TURN_BY_TURN),
+]
+
+
+def test_each_alarmed_stretch_is_one_alarm_and_one_still_up_lasts_to_the_drives_end() -> None:
+    # the drive goes on 21 s past its last verdict (the GPS lost, the alarm still up)
+    alarms = _listed(VERDICTS, end_s=30.0)
     assert [(a.onset_s, round(a.duration_s, 6), a.attack) for a in alarms] == [
-        (0.2, 2.1, "small_bias"), (5.0, 4.0, "turn_by_turn")]
-    assert alarms[0].raised_by == "the 60 s horizon's cusum test"
+        (pytest.approx(0.2), 2.1, "small_bias"), (5.0, 25.0, "turn_by_turn")]
+    assert alarms[0].cleared_s == pytest.approx(2.3)
     assert alarms[0].ended == "gps agrees with the dead-reckoned track"
-    assert alarms[1].raised_by == "the per-epoch checks"
-    assert alarms[1].ended == "drive ended"
+    assert alarms[1].cleared_s is None and alarms[1].ended == STILL_RAISED
+    assert alarms[1].onset_utc == utc_text(T0_S + 5.0) == "2023-11-14T22:13:25.000Z"
+
+
+def test_the_raiser_is_named_with_its_figure_against_its_threshold() -> None:
+    horizon, per_epoch = (a.raised_by for a in _listed(VERDICTS, end_s=30.0))
+    # no horizon result kept: the horizon's score is its figure over its threshold
+    assert horizon.text() == ("the 60 s horizon's cusum test, its figure over its threshold: 1.25 "
+                              "against 1, residual 4.50 m")
+    assert per_epoch.text() == "the displacement check: 3 m against 2 m"
+    speed = _listed([_at(1.0, attack=AttackType.OVERSHOOT, speed_error_mps=6.0)], end_s=2.0)
+    assert speed[0].raised_by.text() == "the speed check: 6 m/s against 1.5 m/s"
+
+
+def test_a_per_epoch_alarm_that_ends_says_the_checks_were_calm_again() -> None:
+    alarms = _listed([_at(1.0, attack=AttackType.STOP, speed_error_mps=2.0), _at(1.1, score=0.25)],
+                     end_s=2.0)
+    assert alarms[0].ended == "the per-epoch checks calm again (score 0.25)"
+    assert alarms[0].duration_s == pytest.approx(0.1)
+
+
+def test_the_report_gives_the_time_under_alarm_and_the_longest_beside_the_count() -> None:
+    alarms = _listed(VERDICTS, end_s=30.0)
+    hours = 100.0 / 3600.0
+    result = TaskResult([], {}, {row: alarms if row == "gpsguard" else [] for row in ROWS},
+                        hours, 0)
+    report = build_report([result], "hdd-like", ["s"], [], 1.0, {})
+    clean = report["clean"]["gpsguard"]
+    assert clean["false_alarms"] == 2
+    assert clean["alarm_s"] == pytest.approx(27.1)
+    assert clean["longest_alarm_s"] == pytest.approx(25.0)
+    assert clean["alarm_fraction"] == pytest.approx(0.271)
+    assert [a["ended"] for a in clean["alarms"]] == ["gps agrees with the dead-reckoned track",
+                                                     STILL_RAISED]
+    assert report["clean"]["paper"]["alarm_s"] == 0.0
+    assert report["clean"]["paper"]["longest_alarm_s"] == 0.0
+    text = report_markdown({**report, "timing": {"evaluate_seconds": 1.0, "epochs": 0,
+                                                 "epochs_per_second_per_core": 0.0},
+                            "machine": "m"})
+    assert "| gpsguard | 2 in 0.03 h | 72.00 | 27.1 s (27.10 %) | 25.0 s |" in text
+    assert ("| s | 5.0 s | 2023-11-14T22:13:25.000Z | turn_by_turn | the displacement check: "
+            "3 m against 2 m | still raised at the drive's end | 25.0 s |") in text
+
+
+def test_evaluate_lists_an_alarm_that_never_clears_on_a_drive_the_receiver_does_not_fit(
+        tmp_path: Path) -> None:
+    # a consumer receiver judged with the hdd-like calibration: the alarm stays latched
+    session = hdd.write_drive(synthesize_drive(5, 2.0, "consumer"), tmp_path / "s")
+    result = run_task(default_setup(None, None, 1, 0), 0, str(session), CLEAN)
+    alarms = result.clean_alarms["gpsguard"]
+    last = alarms[-1]
+    assert last.ended == STILL_RAISED and last.cleared_s is None
+    drive_s = 3600.0 * result.clean_hours
+    assert last.onset_s + last.duration_s == pytest.approx(drive_s)
+    assert last.raised_by.figure > last.raised_by.threshold
+    report = build_report([result], "consumer", ["s"], [], 1.0, {})
+    clean = report["clean"]["gpsguard"]
+    assert clean["false_alarms"] == len(alarms)
+    assert clean["longest_alarm_s"] >= last.duration_s > 0.5 * drive_s
+    assert clean["alarm_s"] <= drive_s

@@ -7,7 +7,8 @@ epochs with a GPS fix, and the detection delay (onset → first flagged attacked
 On the offset label (the position is spoofed) the monitor's alarm — latched or not — gives
 ``offset_sensitivity``/``offset_specificity`` and the alarm delay (onset → first alarm),
 which is the detection delay reported for the drift attacks.
-Clean runs give false alarms per hour (alarm onsets per hour of driving).
+Clean runs list every alarm (``clean_alarms``): false alarms per hour (alarm onsets per hour
+of driving), the time under alarm and the longest alarm.
 Sessions are spread over ``jobs`` worker processes; each worker caches its prepared drives.
 """
 
@@ -37,7 +38,8 @@ from gpsguard.artifacts import (
 from gpsguard.core.build import build_monitor, paper_calibration
 from gpsguard.core.predictor import DeadReckoningPredictor, Predictor
 from gpsguard_tools import attacks, hdd
-from gpsguard_tools.metrics import alarm_onsets, run_metrics
+from gpsguard_tools.clean_alarms import CleanAlarm, list_alarms
+from gpsguard_tools.metrics import run_metrics
 from gpsguard_tools.prepare import (
     EpochMonitor,
     PreparedDrive,
@@ -78,7 +80,7 @@ class RunRecord:
 class TaskResult:
     records: list[RunRecord]
     roc: dict[tuple[str, str], tuple[NDArray[np.bool_], NDArray[np.float64]]]
-    clean_alarms: dict[str, int]
+    clean_alarms: dict[str, list[CleanAlarm]]
     clean_hours: float
     epochs: int
 
@@ -172,8 +174,7 @@ def run_task(setup: EvalSetup, session_index: int, path: str, attack: str) -> Ta
     result = TaskResult([], {}, {}, 0.0, 0)
     if attack == CLEAN:
         for row, (key, factory) in factories.items():
-            run = run_monitor(factory(), prepared, bodies[key], clean)
-            result.clean_alarms[row] = alarm_onsets(run.alarmed, run.decided)
+            result.clean_alarms[row] = list_alarms(factory(), prepared, bodies[key], clean)
             result.epochs += len(clean)
         result.clean_hours = float(prepared.epoch_t_s[-1] - prepared.t0_s) / 3600.0
         return result

@@ -1,4 +1,5 @@
-"""Per-run detection metrics: the paper's per-epoch accuracy, plus AUC, delay, false alarms."""
+"""Per-run detection metrics: the paper's per-epoch accuracy, plus AUC and delays
+(the clean drives' alarms: ``clean_alarms``)."""
 
 from __future__ import annotations
 
@@ -85,12 +86,6 @@ def run_metrics(scored: NDArray[np.bool_], attacked: NDArray[np.bool_],
         alarm_delay_s=alarm_delay,
         offset_epochs=off_pos,
     )
-
-
-def alarm_onsets(flagged: NDArray[np.bool_], scored: NDArray[np.bool_]) -> int:
-    """Number of alarms: runs of flagged epochs, counted by their rising edges."""
-    f = flagged[scored].astype(np.int8)
-    return int(np.sum(np.diff(np.concatenate(([0], f))) == 1))
 
 
 def summarise(values: list[float]) -> dict[str, float | None]:

@@ -13,6 +13,8 @@ from typing import Any
 import numpy as np
 
 from gpsguard_tools.attacks import DRIFT_ATTACKS
+from gpsguard_tools.clean_alarms import ROW as PRODUCT_ROW
+from gpsguard_tools.clean_alarms import CleanAlarm, alarm_time
 from gpsguard_tools.evaluate import ROWS, TaskResult
 from gpsguard_tools.metrics import delay_summary, median, summarise
 
@@ -46,23 +48,30 @@ def build_report(results: Sequence[TaskResult], profile: str, sessions: Sequence
             entry["missed_runs"] = sum(1 for r in runs if math.isnan(r[delay_key]))
             detectors[row][attack] = entry
     hours = sum(r.clean_hours for r in results)
-    alarms: dict[str, int] = defaultdict(int)
+    alarms: dict[str, list[CleanAlarm]] = defaultdict(list)
     for r in results:
-        for row, n in r.clean_alarms.items():
-            alarms[row] += n
+        for row, listed in r.clean_alarms.items():
+            alarms[row] += listed
     epochs = sum(r.epochs for r in results)
     return {
         "profile": profile,
         "sessions": list(sessions),
         "detectors": detectors,
-        "clean": {row: {"false_alarms_per_hour": alarms[row] / hours if hours else None,
-                        "false_alarms": alarms[row], "hours": hours} for row in ROWS},
+        "clean": {row: clean_entry(alarms[row], hours) for row in ROWS},
         "timing": {"evaluate_seconds": seconds, "epochs": epochs,
                    "epochs_per_second_per_core": epochs / seconds / max(1, extra.get("jobs", 1))},
         "machine": f"{platform.machine()}, {platform.python_implementation()} "
                    f"{platform.python_version()}",
         **extra,
     }
+
+
+def clean_entry(alarms: Sequence[CleanAlarm], hours: float) -> dict[str, Any]:
+    """report.json's ``clean.<row>``: the count of alarms beside the time under alarm and
+    the longest alarm, and every alarm."""
+    return {"false_alarms_per_hour": len(alarms) / hours if hours else None,
+            "false_alarms": len(alarms), "hours": hours, **alarm_time(alarms, hours),
+            "alarms": [a.as_dict() for a in alarms]}
 
 
 def _pct(stat: dict[str, float | None]) -> str:
@@ -121,11 +130,7 @@ def report_markdown(report: dict[str, Any]) -> str:
             mean = report["detectors"][row].get(attack, {}).get("accuracy", {}).get("mean")
             cells.append("n/a" if mean is None else f"{100 * mean:.2f}")
         lines.append(f"| {attack} | {paper:.2f} | " + " | ".join(cells) + " |")
-    lines += ["", "## Clean drives", "", "| detector | false alarms | per hour |", "|---|---|---|"]
-    for row, c in report["clean"].items():
-        per_hour = c["false_alarms_per_hour"]
-        lines.append(f"| {row} | {c['false_alarms']} in {c['hours']:.2f} h | "
-                     f"{'n/a' if per_hour is None else f'{per_hour:.2f}'} |")
+    lines += _clean_lines(report["clean"])
     t = report["timing"]
     lines += ["", f"Wall time {t['evaluate_seconds']:.1f} s for {t['epochs']:,} epoch updates "
               f"({t['epochs_per_second_per_core']:,.0f} epochs/s per core) on "
@@ -133,6 +138,37 @@ def report_markdown(report: dict[str, Any]) -> str:
     if report.get("command"):
         lines += ["", f"Command: `{report['command']}`"]
     return "\n".join(lines) + "\n"
+
+
+def _clean_lines(clean: dict[str, dict[str, Any]]) -> list[str]:
+    lines = ["", "## Clean drives", "",
+             "Every alarm on a clean drive is false. Beside the count: the time under alarm "
+             "(s, and % of the clean driving) and the longest alarm; an alarm still raised "
+             "at a drive's end counts up to that end.", "",
+             "| detector | false alarms | per hour | under alarm | longest alarm |",
+             "|---|---|---|---|---|"]
+    for row, c in clean.items():
+        per_hour, fraction = c["false_alarms_per_hour"], c["alarm_fraction"]
+        lines.append(f"| {row} | {c['false_alarms']} in {c['hours']:.2f} h | "
+                     f"{'n/a' if per_hour is None else f'{per_hour:.2f}'} | "
+                     f"{c['alarm_s']:.1f} s"
+                     f"{'' if fraction is None else f' ({100 * fraction:.2f} %)'} | "
+                     f"{c['longest_alarm_s']:.1f} s |")
+    listed = clean[PRODUCT_ROW]["alarms"]
+    lines += ["", f"### Every alarm of {PRODUCT_ROW} on the clean drives", "",
+              "Onset in s from the drive's first fix; the other rows' alarms are in "
+              "report.json (`clean.<row>.alarms`).", ""]
+    if not listed:
+        return [*lines, "None."]
+    lines += ["| session | onset | UTC | type | raised by | cleared | lasted |",
+              "|---|---|---|---|---|---|---|"]
+    for a in listed:
+        cleared = (a["ended"] if a["cleared_s"] is None
+                   else f"at {a['cleared_s']:.1f} s: {a['ended']}")
+        lines.append(f"| {a['session']} | {a['onset_s']:.1f} s | {a['onset_utc']} | "
+                     f"{a['attack']} | {a['raised_by']['text']} | {cleared} | "
+                     f"{a['duration_s']:.1f} s |")
+    return lines
 
 
 def write_report(report: dict[str, Any], results: Sequence[TaskResult], report_dir: Path) -> None:
