@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from gpsguard.core.consistency import ConsistencyResult
 from gpsguard.core.epoch import EpochMonitor
 from gpsguard.core.monitor import GpsFix, Monitor, Verdict
+from gpsguard.errors import CommandError
 from gpsguard_tools.baselines import Chi2GateMonitor
 from gpsguard_tools.prepare import PreparedDrive, monitor_verdicts
 
@@ -195,14 +196,31 @@ def alarm_time(alarms: Sequence[CleanAlarm], hours: float) -> dict[str, float | 
 
 
 def main(argv: list[str] | None = None) -> int:
-    # evaluate lists its clean runs' alarms with this module: it is imported here, not above
-    from gpsguard_tools import evaluate, hdd
-
     parser = argparse.ArgumentParser(prog="python -m gpsguard_tools.clean_alarms",
                                      description=__doc__.split("\n")[0])
     parser.add_argument("sessions", nargs="+")
     args = parser.parse_args(argv)
-    sessions = hdd.list_sessions(args.sessions)
+    try:
+        alarms, hours, sessions = _run(args.sessions)
+    except CommandError as exc:
+        print(f"{parser.prog}: {exc}", file=sys.stderr)
+        return exc.exit_code
+    for a in alarms:
+        print(a.line())
+    seen = alarm_time(alarms, hours)
+    fraction = seen["alarm_fraction"]
+    print(f"{len(alarms)} alarms on {sessions} clean drives ({hours:.2f} h); longest "
+          f"{seen['longest_alarm_s']:.1f} s; {seen['alarm_s']:.1f} s under alarm"
+          + ("" if fraction is None else f" ({100 * fraction:.2f} % of the driving)"))
+    return 0
+
+
+def _run(paths: list[str]) -> tuple[list[CleanAlarm], float, int]:
+    """The ``gpsguard`` row's alarms on the clean sessions ``paths``, their hours and count."""
+    # evaluate lists its clean runs' alarms with this module: it is imported here, not above
+    from gpsguard_tools import evaluate, hdd
+
+    sessions = hdd.list_sessions(paths)
     profile = ",".join(sorted({hdd.read_metadata(s).get("profile", "hdd-like")
                                for s in sessions}))
     setup = evaluate.default_setup(None, None, 1, 0, None, None, evaluate.bundled_profile(profile))
@@ -212,14 +230,7 @@ def main(argv: list[str] | None = None) -> int:
         result = evaluate.run_task(setup, i, str(path), evaluate.CLEAN)
         alarms += result.clean_alarms[ROW]
         hours += result.clean_hours
-    for a in alarms:
-        print(a.line())
-    seen = alarm_time(alarms, hours)
-    fraction = seen["alarm_fraction"]
-    print(f"{len(alarms)} alarms on {len(sessions)} clean drives ({hours:.2f} h); longest "
-          f"{seen['longest_alarm_s']:.1f} s; {seen['alarm_s']:.1f} s under alarm"
-          + ("" if fraction is None else f" ({100 * fraction:.2f} % of the driving)"))
-    return 0
+    return alarms, hours, len(sessions)
 
 
 if __name__ == "__main__":
