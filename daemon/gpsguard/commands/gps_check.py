@@ -22,6 +22,7 @@ from typing import Any, BinaryIO, Protocol
 from gpsguard.commands.argtypes import fraction, positive_float, positive_int
 from gpsguard.errors import BadInputError, NoInputError, UnavailableError
 from gpsguard.nmea import SECONDS_PER_DAY, GpsEpoch, NmeaReader
+from gpsguard.quantization import PositionSteps, position_steps
 
 CHUNK_BYTES = 4096
 FILE_CHUNK_STEP_S = 0.001
@@ -101,12 +102,20 @@ def bad_rate(reader: NmeaReader) -> float | None:
     return bad / total if total else None
 
 
+def epoch_steps(epochs: list[GpsEpoch]) -> PositionSteps:
+    """The grid the valid fixes' positions sit on (``gpsguard.quantization``)."""
+    fixes = [(e.lat_deg, e.lon_deg) for e in epochs
+             if e.valid and e.lat_deg is not None and e.lon_deg is not None]
+    return position_steps([f[0] for f in fixes], [f[1] for f in fixes])
+
+
 def summarize(reader: NmeaReader, epochs: list[GpsEpoch]) -> dict[str, Any]:
     """The JSON report: the documented keys first, then the details."""
     stats = reader.stats
     learnt = reader.learnt_types
     gaps = find_gaps(epochs, reader.rate_hz)
     rate = bad_rate(reader)
+    steps = epoch_steps(epochs)
     return {
         "epochs": stats.epochs,
         "valid_fixes": stats.valid_fixes,
@@ -125,6 +134,7 @@ def summarize(reader: NmeaReader, epochs: list[GpsEpoch]) -> dict[str, Any]:
         "late_sentences": stats.late_sentences,
         "untimed_epochs": stats.untimed_epochs,
         "epoch_sentence_types": sorted(learnt) if learnt is not None else None,
+        "position_steps": steps.as_dict() if steps.text() is not None else None,
     }
 
 
@@ -159,6 +169,9 @@ def _print_text(source: str, summary: dict[str, Any], epochs: list[GpsEpoch], re
     learnt = summary["epoch_sentence_types"]
     print(f"rate: {'unknown' if rate is None else f'{rate:g} Hz'}, sentences per epoch: "
           f"{' '.join(learnt) if learnt else 'not learnt yet'}")
+    steps = summary["position_steps"]
+    if steps is not None:
+        print(steps["text"])
     gaps = summary["gap_list"]
     print(f"gaps: {len(gaps)}" + ("" if rate is None else f" (intervals > {GAP_FACTOR / rate:.2f} s)"))
     for gap in gaps[:MAX_GAPS_SHOWN]:
