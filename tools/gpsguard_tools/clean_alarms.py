@@ -109,7 +109,8 @@ def _per_epoch(v: Verdict, monitor: EpochMonitor) -> RaisedBy:
         ("the standstill motion check", v.standstill_motion_m,
          cal.standstill_motion_threshold_m, "m")]
     if monitor.detector.adaptive:
-        candidates.append(("the adaptive check's |x − μ|", v.deviation_m, v.epsilon_m, "m"))
+        candidates.append(("the adaptive check's deviation from its mean", v.deviation_m,
+                           v.epsilon_m, "m"))
     return _largest(candidates, v.score)
 
 

@@ -165,9 +165,9 @@ def _clean_lines(clean: dict[str, dict[str, Any]]) -> list[str]:
     for a in listed:
         cleared = (a["ended"] if a["cleared_s"] is None
                    else f"at {a['cleared_s']:.1f} s: {a['ended']}")
-        lines.append(f"| {a['session']} | {a['onset_s']:.1f} s | {a['onset_utc']} | "
-                     f"{a['attack']} | {a['raised_by']['text']} | {cleared} | "
-                     f"{a['duration_s']:.1f} s |")
+        cells = [a["session"], f"{a['onset_s']:.1f} s", a["onset_utc"], a["attack"],
+                 a["raised_by"]["text"], cleared, f"{a['duration_s']:.1f} s"]
+        lines.append("| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |")
     return lines
 
 
