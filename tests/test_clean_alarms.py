@@ -11,10 +11,17 @@ from pathlib import Path
 import pytest
 
 from gpsguard.core.alarm import AlarmState
+from gpsguard.core.consistency import ConsistencyResult, HorizonResult
 from gpsguard.core.detector import AttackType, Calibration, Detector
 from gpsguard.core.monitor import Monitor, Verdict
 from gpsguard_tools import hdd
-from gpsguard_tools.clean_alarms import STILL_RAISED, AlarmListing, CleanAlarm, utc_text
+from gpsguard_tools.clean_alarms import (
+    STILL_RAISED,
+    AlarmListing,
+    CleanAlarm,
+    raised_by,
+    utc_text,
+)
 from gpsguard_tools.evaluate import CLEAN, ROWS, TaskResult, default_setup, run_task
 from gpsguard_tools.report import build_report, report_markdown
 from gpsguard_tools.synth import synthesize_drive
@@ -71,6 +78,21 @@ def test_the_raiser_is_named_with_its_figure_against_its_threshold() -> None:
     assert per_epoch.text() == "the displacement check: 3 m against 2 m"
     speed = _listed([_at(1.0, attack=AttackType.OVERSHOOT, speed_error_mps=6.0)], end_s=2.0)
     assert speed[0].raised_by.text() == "the speed check: 6 m/s against 1.5 m/s"
+
+
+def test_a_horizon_alarm_names_the_horizons_statistic_against_its_threshold() -> None:
+    monitor = Monitor(Detector(CALIBRATION))
+    ten_s = HorizonResult(10.0, 10.0, 31.0, 7.0, 140.0, 0.0, z=4.43, cusum=0.0, z_threshold=3.9)
+    sixty_s = HorizonResult(60.0, 60.0, 12.0, 9.0, 800.0, 0.0, z=1.3, cusum=20.0, z_threshold=4.2)
+    onset = _at(1.0, latched=AttackType.TURN_BY_TURN, consistency_horizon_s=10.0,
+                consistency_test="z", consistency_score=4.43 / 3.9)
+    monitor.last_consistency = ConsistencyResult((ten_s, sixty_s), 4.43 / 3.9, 10.0, "z")
+    assert raised_by(onset, monitor).text() == ("the 10 s horizon's z test: 4.43 against 3.9, "
+                                                "residual 31.00 m")
+    monitor.last_consistency = ConsistencyResult((ten_s, sixty_s), 1.25, 60.0, "cusum")
+    sixty = replace(onset, consistency_horizon_s=60.0, consistency_test="cusum")
+    assert raised_by(sixty, monitor).text() == ("the 60 s horizon's cusum test: 20 against 16, "
+                                                "residual 12.00 m")
 
 
 def test_a_per_epoch_alarm_that_ends_says_the_checks_were_calm_again() -> None:

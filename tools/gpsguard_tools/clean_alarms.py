@@ -118,7 +118,7 @@ def _horizon(v: Verdict, result: ConsistencyResult | None) -> RaisedBy:
     check = f"the {v.consistency_horizon_s:.0f} s horizon's {v.consistency_test} test"
     fired = None if result is None else next(
         (h for h in result.horizons if h.horizon_s == result.horizon_s), None)
-    if result is None or fired is None:
+    if result is None or fired is None or not result.score > 0.0:
         return RaisedBy(f"{check}, its figure over its threshold", v.consistency_score, 1.0,
                         "", v.consistency_residual_m)
     if result.test == "z":
