@@ -71,6 +71,9 @@ def test_a_few_off_grid_fixes_do_not_hide_the_grid() -> None:
     lat[::50] += 3.3e-6  # 6 corrupt or interpolated fixes of 300
     steps = position_steps(lat, lon)
     assert steps.lat == steps.lon == Grid(4, minutes=False)
+    # float rounding of a unit conversion (degrees → radians → degrees) does not hide it either
+    steps = position_steps(np.degrees(np.radians(lat)), np.degrees(np.radians(lon)))
+    assert steps.lat == steps.lon == Grid(4, minutes=False)
 
 
 def test_a_handful_of_fixes_or_a_standstill_makes_no_claim() -> None:

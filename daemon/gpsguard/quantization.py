@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from gpsguard.core.geo import EARTH_RADIUS_M
 
@@ -51,7 +51,7 @@ class Grid:
     def name(self) -> str:
         return f"1e-{self.decimals}{'′' if self.minutes else '°'}"
 
-    def fits(self, values_deg: np.ndarray[Any, np.dtype[np.float64]]) -> bool:
+    def fits(self, values_deg: NDArray[np.float64]) -> bool:
         """Whether at least ``FIT_FRACTION`` of ``values_deg`` lie on this grid."""
         steps = values_deg * (60.0 if self.minutes else 1.0) * 10.0 ** self.decimals
         on_grid = np.abs(steps - np.round(steps)) <= FIT_TOLERANCE
