@@ -22,6 +22,7 @@ from gpsguard_tools.clean_alarms import (
     raised_by,
     utc_text,
 )
+from gpsguard_tools.clean_alarms import main as clean_alarms_main
 from gpsguard_tools.evaluate import CLEAN, ROWS, TaskResult, default_setup, run_task
 from gpsguard_tools.report import build_report, report_markdown
 from gpsguard_tools.synth import synthesize_drive
@@ -141,3 +142,16 @@ def test_evaluate_lists_an_alarm_that_never_clears_on_a_drive_the_receiver_does_
     assert clean["false_alarms"] == len(alarms)
     assert clean["longest_alarm_s"] >= last.duration_s > 0.5 * drive_s
     assert clean["alarm_s"] <= drive_s
+
+
+def test_the_command_lists_the_gpsguard_rows_alarms_and_the_time_under_alarm(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    drive = synthesize_drive(5, 2.0, "consumer")
+    drive.metadata = {}  # no profile recorded: judged with the default, hdd-like
+    hdd.write_drive(drive, tmp_path / "s")
+    assert clean_alarms_main([str(tmp_path / "s")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[-2].endswith(STILL_RAISED)
+    assert lines[-1].startswith(f"{len(lines) - 1} alarms on 1 clean drives (0.03 h); longest ")
+    assert clean_alarms_main([str(tmp_path / "missing")]) == 65
+    assert capsys.readouterr().err.strip().endswith("missing: no such folder")
