@@ -19,6 +19,7 @@ from gpsguard.quantization import MIN_DISTINCT, Grid, position_steps
 from gpsguard_tools import hdd
 from gpsguard_tools.nmea_writer import format_gga, format_rmc
 from gpsguard_tools.position_steps import drive_position_steps
+from gpsguard_tools.position_steps import main as position_steps_main
 from gpsguard_tools.synth import synthesize_drive
 
 DATA = Path(__file__).parent / "data"
@@ -137,6 +138,20 @@ def test_an_hdd_session_rounded_to_four_decimals_shows_its_grid(tmp_path: Path) 
     read, _ = hdd.read_drive(hdd.write_drive(drive, tmp_path / "s"))
     steps = drive_position_steps(read)
     assert steps.lat == steps.lon == Grid(4, minutes=False)
+
+
+def test_the_command_prints_each_sessions_grid(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    drive = synthesize_drive(2, 1.0, "consumer", name="raw")
+    hdd.write_drive(drive, tmp_path / "raw")
+    drive.lat_deg, drive.lon_deg = _rounded(drive.lat_deg, 1e-4), _rounded(drive.lon_deg, 1e-4)
+    drive.name = "rounded"
+    hdd.write_drive(drive, tmp_path / "rounded")
+    assert position_steps_main([str(tmp_path / "raw"), str(tmp_path / "rounded")]) == 0
+    raw, rounded = capsys.readouterr().out.splitlines()
+    assert raw.startswith("raw: positions not quantized (on no grid of 1 cm or coarser) [")
+    assert rounded.startswith("rounded: positions in steps of 1e-4°: 11.1 m north, ")
+    assert position_steps_main([str(tmp_path / "missing")]) == 65
 
 
 def _gps_check_json(path: Path) -> dict[str, Any]:
