@@ -25,7 +25,7 @@ demo: install
 	$(BIN)/gpsguard demo --out $(OUT)/demo --json-out $(OUT)/demo/summary.json
 
 test: install lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15
 
 # The real-SocketCAN bench alone: vcan0 directly, or a VM where the kernel has no CAN.
 test-vcan: install
