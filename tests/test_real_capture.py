@@ -24,7 +24,7 @@ def toyota_config(channel: str, port: str, out: Path) -> str:
 
 
 def replay(tmp_path: Path, attack: list[tuple[str, dict[str, float]]]) -> ScenarioResult:
-    events, specs = log_events(FIXTURE / "rav4.log", FIXTURE / "rav4.nmea", attack)
+    events, specs, _ = log_events(FIXTURE / "rav4.log", FIXTURE / "rav4.nmea", attack)
     return run_events(tmp_path, SPEED, toyota_config, events, specs, announce=False)
 
 

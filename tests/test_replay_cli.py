@@ -3,14 +3,20 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+import threading
+from datetime import UTC, datetime
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gpsguard.cli import main
 from gpsguard.errors import EX_DATAERR, EX_NOINPUT, EX_UNAVAILABLE
+from gpsguard_tools import hdd
+from gpsguard_tools.jitter import jittered_1hz
 from gpsguard_tools.replay_cli import ReplayArgumentError, parse_attack, plan_attacks
 from gpsguard_tools.synth import synthesize_drive
 
@@ -53,7 +59,7 @@ def test_a_session_replays_with_an_attack_and_writes_its_labels(tmp_path: Path) 
     labels = tmp_path / "labels.json"
     done = subprocess.run(
         [sys.executable, "-m", "gpsguard", "replay", str(session), "--can-interface", "virtual",
-         "--can-channel", "replay-test", "--gps-pty", "--speed", "40", "--attack",
+         "--can-channel", "replay-test", "--gps-pty", "--speed", "40", "--gps-rate", "10", "--attack",
          "small-bias:onset=70", "--labels-out", str(labels), "--quiet"],
         capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
@@ -67,6 +73,53 @@ def test_a_session_replays_with_an_attack_and_writes_its_labels(tmp_path: Path) 
     assert doc["epochs"][-1]["offset"]  # the offset is held after the ramp
 
 
+def replay_nmea(argv: list[str]) -> bytes:
+    """Run ``gpsguard replay`` in this process, its NMEA to a pipe; what it wrote."""
+    read_fd, write_fd = os.pipe()
+    chunks: list[bytes] = []
+    reader = threading.Thread(target=lambda: chunks.extend(iter(lambda: os.read(read_fd, 65536), b"")))
+    reader.start()
+    try:
+        assert main(["replay", *argv, "--can-interface", "virtual", "--can-channel", "nmea-test",
+                     "--gps-fd", str(write_fd), "--speed", "200"]) == 0  # closes write_fd
+    finally:
+        reader.join(timeout=60)
+        os.close(read_fd)
+    return b"".join(chunks)
+
+
+def test_a_jittered_1hz_session_replays_every_fix_at_its_time(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    drive = jittered_1hz(synthesize_drive(4, 2.0, "consumer"), np.random.default_rng(1))
+    hdd.write_drive(drive, tmp_path / "one-hz")
+    nmea = replay_nmea([str(tmp_path / "one-hz")])
+    gga = [line for line in nmea.split(b"\r\n") if line.startswith(b"$GPGGA")]
+    assert len(gga) == drive.gps_t_s.size
+    first = datetime.fromtimestamp(round(float(drive.gps_t_s[0]), 2), tz=UTC)
+    assert gga[0].split(b",")[1] == f"{first:%H%M%S}.{first.microsecond // 10_000:02d}".encode()
+    assert (f"GPS: {drive.gps_t_s.size} fixes recorded, {drive.gps_t_s.size} written at their "
+            "recorded times") in capsys.readouterr().err
+
+
+def test_a_regular_10hz_session_replays_the_same_bytes_by_default_and_at_10hz(
+        tmp_path: Path) -> None:
+    hdd.write_drive(synthesize_drive(4, 2.0, "consumer"), tmp_path / "ten-hz")
+    default = replay_nmea([str(tmp_path / "ten-hz")])
+    at_10 = replay_nmea([str(tmp_path / "ten-hz"), "--gps-rate", "10"])
+    assert default == at_10 and default.count(b"$GPRMC") > 1000
+
+
+def test_a_recorded_log_is_not_resampled(tmp_path: Path) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "gpsguard", "replay", str(FIXTURE / "rav4.log"), "--nmea",
+         str(FIXTURE / "rav4.nmea"), "--can-interface", "virtual", "--gps-pty", "--gps-rate", "1"],
+        capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        "gpsguard replay: --gps-rate resamples an HDD session's fixes; a recorded log's NMEA is "
+        "replayed as recorded"]
+
+
 def test_a_recorded_log_with_its_nmea_replays(tmp_path: Path) -> None:
     done = subprocess.run(
         [sys.executable, "-m", "gpsguard", "replay", str(FIXTURE / "rav4.log"), "--nmea",
@@ -75,6 +128,7 @@ def test_a_recorded_log_with_its_nmea_replays(tmp_path: Path) -> None:
         capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "7461 frames, 579 GPS epochs sent" in done.stderr
+    assert "GPS: 579 fixes recorded, 579 written at their recorded times" in done.stderr
 
 
 def test_a_missing_session_is_a_clear_error(tmp_path: Path) -> None:

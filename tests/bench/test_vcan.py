@@ -102,7 +102,7 @@ def bench(tmp_path_factory: pytest.TempPathFactory) -> BenchRun:
     labels = tmp / "labels.json"
     replay = subprocess.Popen(
         [py, "-m", "gpsguard", "replay", str(session), "--can-interface", "socketcan",
-         "--can-channel", VCAN, "--gps-fd", str(master), "--attack",
+         "--can-channel", VCAN, "--gps-fd", str(master), "--gps-rate", "10", "--attack",
          f"small-bias:onset={ATTACK_ONSET_S}", "--labels-out", str(labels), "--quiet"],
         pass_fds=(master,))
     start = time.time()

@@ -1,9 +1,10 @@
 """Replaying an HDD drive live: CAN speed/yaw-rate frames onto a bus, NMEA to a serial port.
 
-Frames go out at their recorded times, NMEA (GGA + RMC) at the chosen GPS rate, attacks
-(``attacks.py``) applied to the GPS positions as they are written. Pacing uses absolute
-deadlines on the given clock, like python-can's MessageSync: each event waits for
-``start + (t_event − t_first) / speed`` of real time, so waiting errors never accumulate.
+Frames go out at their recorded times, NMEA (GGA + RMC) at the fixes' recorded times or
+resampled onto a rate (``replay_track.py``), attacks (``attacks.py``) applied to the GPS
+positions as they are written. Pacing uses absolute deadlines on the given clock, like
+python-can's MessageSync: each event waits for ``start + (t_event − t_first) / speed`` of
+real time, so waiting errors never accumulate.
 
 A replayer that falls behind (a slow or overloaded machine) must not send what is overdue
 in a burst where the receiver stamps frames itself: SocketCAN and real adapters stamp each
@@ -25,62 +26,19 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 
 import can
-import numpy as np
-from numpy.typing import NDArray
 
-from gpsguard.core.geo import LocalFrame
 from gpsguard.frames import FrameCodec
 from gpsguard.runtime.clock import Clock
 from gpsguard_tools.drive import Drive
 from gpsguard_tools.nmea_writer import format_gga, format_rmc
-
-
-@dataclass
-class GpsTrack:
-    """The GPS as it will be written: times (unix s), positions, speed over ground."""
-
-    t_s: NDArray[np.float64]
-    lat_deg: NDArray[np.float64]
-    lon_deg: NDArray[np.float64]
-    speed_mps: NDArray[np.float64]
-    course_deg: NDArray[np.float64]
-
-
-def gps_track(drive: Drive, rate_hz: float, offsets_en: tuple[NDArray[np.float64],
-              NDArray[np.float64]] | None = None) -> GpsTrack:
-    """The drive's fixes at ``rate_hz`` (on the fixes' own 10 ms grid), offsets added."""
-    frame = LocalFrame(float(drive.lat_deg[0]), float(drive.lon_deg[0]))
-    east, north = frame.to_east_north(drive.lat_deg, drive.lon_deg)
-    period = 1.0 / rate_hz
-    phase = (drive.gps_t_s - drive.gps_t_s[0]) / period
-    keep = np.abs(phase - np.round(phase)) < 1e-3
-    t = drive.gps_t_s[keep]
-    true_speed, true_course = _motion(t, east[keep], north[keep], period)
-    if offsets_en is not None:
-        east, north = east + offsets_en[0], north + offsets_en[1]
-    e, n = east[keep], north[keep]
-    speed, course = _motion(t, e, n, period)
-    # a jump (the receiver re-locking onto the real signals) reports the true Doppler speed
-    jump = speed > true_speed + JUMP_MPS
-    speed = np.where(jump, true_speed, speed)
-    course = np.where(jump, true_course, course)
-    lat, lon = frame.to_lat_lon(e, n)
-    return GpsTrack(t, lat, lon, speed, course)
-
-
-JUMP_MPS = 30.0
-
-
-def _motion(t: NDArray[np.float64], e: NDArray[np.float64], n: NDArray[np.float64],
-            period: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    de, dn = np.diff(e, prepend=e[0]), np.diff(n, prepend=n[0])
-    dt = np.diff(t, prepend=t[0] - period)
-    return np.hypot(de, dn) / dt, np.degrees(np.arctan2(de, dn)) % 360.0
+from gpsguard_tools.replay_track import NMEA_RESOLUTION_S, GpsTrack
+from gpsguard_tools.replay_track import gps_track as gps_track
 
 
 def nmea_epoch(t_unix_s: float, lat: float, lon: float, speed_mps: float, course_deg: float,
                talker: str = "GP") -> bytes:
-    utc = datetime.fromtimestamp(t_unix_s, tz=UTC)
+    """GGA then RMC, as a receiver sends an epoch, stamped ``t_unix_s`` to the nearest 10 ms."""
+    utc = datetime.fromtimestamp(round(t_unix_s / NMEA_RESOLUTION_S) * NMEA_RESOLUTION_S, tz=UTC)
     return (format_gga(utc, lat, lon, talker=talker)
             + format_rmc(utc, lat, lon, speed_mps, course_deg, talker=talker)).encode("ascii")
 

@@ -27,7 +27,14 @@ from gpsguard_tools import attacks
 from gpsguard_tools.drive import Drive
 from gpsguard_tools.evaluate import attack_track
 from gpsguard_tools.prepare import prepare_drive
-from gpsguard_tools.replay import Event, GpsTrack, drive_events, gps_track
+from gpsguard_tools.replay import Event, drive_events
+from gpsguard_tools.replay_track import (
+    GpsTrack,
+    TrackCounts,
+    fix_order,
+    fixes_in_order,
+    gps_track,
+)
 
 LOG_SUFFIXES = (".log", ".asc", ".blf")
 
@@ -57,7 +64,9 @@ def parse_attack(text: str) -> tuple[str, dict[str, float]]:
 def plan_attacks(drive: Drive, requests: list[tuple[str, dict[str, float]]],
                  seed: int, drift_mps: float | None = None) -> list[attacks.AttackSpec]:
     """One AttackSpec per request, parameters given or drawn."""
-    track = attack_track(prepare_drive(drive))
+    if not requests:
+        return []
+    track = attack_track(prepare_drive(fixes_in_order(drive)))
     t0 = float(track.epoch_t_s[0])
     specs = []
     for i, (kind, params) in enumerate(requests):
@@ -80,21 +89,30 @@ def _draw(kind: str, track: attacks.Track, rng: np.random.Generator,
                                cal.epsilon_sigmas * cal.sigma0_m, drift_mps)
 
 
-def attacked_track(drive: Drive, specs: list[attacks.AttackSpec], rate_hz: float) -> GpsTrack:
-    prepared = prepare_drive(drive)
-    still = attacks.still_at(attack_track(prepared), drive.gps_t_s)
+def attacked_track(drive: Drive, specs: list[attacks.AttackSpec],
+                   rate_hz: float | None = None) -> GpsTrack:
+    """The GPS to write with ``specs`` applied: every fix at its time, or resampled to ``rate_hz``.
+
+    Attacks are defined on times: their offsets are computed at the recorded fixes (in time
+    order) and move the fixes written, interpolated with them when resampling.
+    """
+    index = fix_order(drive.gps_t_s).index
+    ordered = fixes_in_order(drive)
     oe = np.zeros(drive.gps_t_s.size)
     on = np.zeros(drive.gps_t_s.size)
-    for spec in specs:
-        de, dn = attacks.offsets(spec, drive.gps_t_s, prepared.gps_east_m, prepared.gps_north_m,
-                                 still)
-        oe, on = oe + de, on + dn
+    if specs:
+        prepared = prepare_drive(ordered)
+        still = attacks.still_at(attack_track(prepared), ordered.gps_t_s)
+        for spec in specs:
+            de, dn = attacks.offsets(spec, ordered.gps_t_s, prepared.gps_east_m,
+                                     prepared.gps_north_m, still)
+            oe[index], on[index] = oe[index] + de, on[index] + dn
     return gps_track(drive, rate_hz, (oe, on))
 
 
 def labels_document(drive: Drive, specs: list[attacks.AttackSpec], track: GpsTrack,
-                    rate_hz: float) -> dict[str, Any]:
-    """Ground truth for a bench run: the attacks and every written epoch's labels."""
+                    rate_hz: float | None = None) -> dict[str, Any]:
+    """Ground truth for a bench run: the attacks, every written epoch's labels, the fix counts."""
     clean = gps_track(drive, rate_hz)
     c_en, s_en = _en(drive, clean), _en(drive, track)
     has = np.ones(track.t_s.size, dtype=bool)
@@ -103,6 +121,7 @@ def labels_document(drive: Drive, specs: list[attacks.AttackSpec], track: GpsTra
     return {
         "session": drive.name, "t0_unix_s": t0,
         "first_speed_frame_unix_s": float(drive.speed_t_s[0]),
+        "gps_fixes": dataclasses.asdict(track.counts) if track.counts else None,
         "attacks": [{**dataclasses.asdict(s), "onset_rel_s": s.onset_s - t0,
                      "end_rel_s": s.end_s - t0} for s in specs],
         "epochs": [{"t_rel_s": round(float(t - t0), 3),
@@ -127,13 +146,15 @@ def session_events(drive: Drive, track: GpsTrack, codec: FrameCodec) -> Iterator
 def log_events(log_path: Path, nmea_path: Path | None,
                attack_requests: list[tuple[str, dict[str, float]]] | None = None,
                seed: int = 0, drift_mps: float | None = None
-               ) -> tuple[list[Event], list[attacks.AttackSpec]]:
+               ) -> tuple[list[Event], list[attacks.AttackSpec], TrackCounts | None]:
     """A recorded CAN log (candump .log, .asc, .blf) merged with an NMEA file by time.
 
     NMEA epochs are placed by their UTC time when the log's timestamps are unix times
     (our fixtures, a capture); otherwise (a freeze frame, stamped on the daemon's clock) the
     first NMEA epoch is placed at the first frame and the rest follow their UTC spacing.
-    Attacks are applied to the recorded fixes (the vehicle's speed taken from their SOG).
+    Each fix is written at its time, in time order, a repeated time once (the counts, None
+    without an NMEA file). Attacks are applied to the recorded fixes (the vehicle's speed
+    taken from their SOG).
     """
     import heapq
 
@@ -152,7 +173,8 @@ def log_events(log_path: Path, nmea_path: Path | None,
             fixes.t_s = fixes.t_s + (frames[0].t_s - fixes.t_s[0])
         specs = _plan_on_fixes(fixes, attack_requests or [], seed, drift_mps)
         nmea = _render(fixes, specs)
-    return list(heapq.merge(frames, [Event(t, 2, "nmea", d) for t, d in nmea])), specs
+    events = list(heapq.merge(frames, [Event(t, 2, "nmea", d) for t, d in nmea]))
+    return events, specs, fixes.counts if fixes is not None else None
 
 
 def _nmea_fixes(path: Path) -> GpsTrack:
@@ -169,10 +191,13 @@ def _nmea_fixes(path: Path) -> GpsTrack:
         day = e.utc_date or datetime(1970, 1, 1).date()
         t.append(datetime(day.year, day.month, day.day, tzinfo=UTC).timestamp()
                  + e.utc_time_s)
-    return GpsTrack(np.array(t), np.array([e.lat_deg for e in epochs]),
-                    np.array([e.lon_deg for e in epochs]),
-                    np.array([e.speed_mps or 0.0 for e in epochs]),
-                    np.array([e.course_deg or 0.0 for e in epochs]))
+    order = fix_order(np.array(t))
+    i = order.index
+    counts = TrackCounts(len(epochs), i.size, order.duplicates, order.out_of_order)
+    return GpsTrack(np.array(t)[i], np.array([e.lat_deg for e in epochs])[i],
+                    np.array([e.lon_deg for e in epochs])[i],
+                    np.array([e.speed_mps or 0.0 for e in epochs])[i],
+                    np.array([e.course_deg or 0.0 for e in epochs])[i], counts)
 
 
 def _plan_on_fixes(fixes: GpsTrack, requests: list[tuple[str, dict[str, float]]],

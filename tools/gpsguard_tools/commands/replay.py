@@ -32,6 +32,7 @@ from gpsguard_tools.replay_cli import (
     session_events,
     write_labels,
 )
+from gpsguard_tools.replay_track import TrackCounts
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,7 +46,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     gps.add_argument("--gps-fd", type=non_negative_int, help="write NMEA to this inherited file descriptor "
                      "(a pty master a test harness opened)")
     parser.add_argument("--nmea", type=Path, default=None, help="NMEA file to replay with a log")
-    parser.add_argument("--gps-rate", type=positive_float, default=10.0, help="NMEA epochs per second")
+    parser.add_argument("--gps-rate", type=positive_float, default=None, metavar="HZ",
+                        help="resample a session's fixes onto this many NMEA epochs per second, "
+                             "interpolating between fixes (default: every recorded fix at its "
+                             "recorded time)")
     parser.add_argument("--speed", type=positive_float, default=1.0, help="times real time (default 1)")
     parser.add_argument("--attack", action="append", default=[], metavar="TYPE[:k=v,...]",
                         help="inject an attack (onset=S, duration=S, magnitude=X); repeatable")
@@ -75,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         raise BadInputError(str(exc)) from None
     except OSError as exc:
         raise no_input(exc.filename or args.session, exc) from None
-    events_factory, total_s, first_s = source
+    events_factory, total_s, first_s, gps = source
     max_late_s = args.max_late_ms / 1e3 if args.max_late_ms > 0 else None
     try:
         bus = can.Bus(interface=args.can_interface, channel=args.can_channel, ignore_config=True)
@@ -95,8 +99,9 @@ def run(args: argparse.Namespace) -> int:
         replayer.stop()
 
     replayer: Replayer
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    if gps is not None:
+        _say_gps(gps, args.quiet)
     try:
         if args.delay > 0:
             time.sleep(args.delay)
@@ -119,28 +124,50 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bus.shutdown()
         os.close(fd)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0
 
 
-def _source(args: argparse.Namespace) -> tuple[Callable[[], Iterator[Event]], float, float]:
+Source = tuple[Callable[[], Iterator[Event]], float, float, TrackCounts | None]
+"""(the events, afresh; drive seconds; first event's time; what became of the fixes)."""
+
+
+def _source(args: argparse.Namespace) -> Source:
     for path in (args.session, args.nmea):
         if path is not None and not path.exists():
             raise NoInputError(f"cannot read {path}: no such file or folder")
     if is_log(args.session):
-        events, _ = log_events(args.session, args.nmea, [parse_attack(a) for a in args.attack],
-                               args.seed, args.drift_mps)
+        if args.gps_rate is not None:
+            raise ReplayArgumentError("--gps-rate resamples an HDD session's fixes; a recorded "
+                                      "log's NMEA is replayed as recorded")
+        events, _, counts = log_events(args.session, args.nmea,
+                                       [parse_attack(a) for a in args.attack], args.seed,
+                                       args.drift_mps)
         first, last = events[0].t_s, events[-1].t_s
-        return (lambda: iter(events)), last - first, first
+        return (lambda: iter(events)), last - first, first, counts
     drive, _ = hdd.read_drive(args.session)
     specs = plan_attacks(drive, [parse_attack(a) for a in args.attack], args.seed,
                          args.drift_mps)
     track = attacked_track(drive, specs, args.gps_rate)
+    if track.t_s.size == 0 and args.gps_rate is not None:
+        raise ReplayArgumentError(f"--gps-rate {args.gps_rate:g}: no epoch of that grid "
+                                  "lies at or between the session's fixes")
     if args.labels_out:
         write_labels(args.labels_out, labels_document(drive, specs, track, args.gps_rate))
     codec = FrameCodec()
     first = float(min(drive.speed_t_s[0], drive.yaw_t_s[0], track.t_s[0]))
     last = float(max(drive.speed_t_s[-1], drive.yaw_t_s[-1], track.t_s[-1]))
-    return (lambda: session_events(drive, track, codec)), last - first, first
+    return (lambda: session_events(drive, track, codec)), last - first, first, track.counts
+
+
+def _say_gps(counts: TrackCounts, quiet: bool) -> None:
+    """The fix counts before the replay; with --quiet only when the fixes were not in order."""
+    if not quiet or counts.duplicates or counts.out_of_order:
+        print(f"gpsguard replay: {counts.summary()}", file=sys.stderr)
+    hint = counts.hint()
+    if hint is not None and not quiet:
+        print(f"gpsguard replay: {hint}", file=sys.stderr)
 
 
 def _gps_writer(args: argparse.Namespace) -> tuple[int, Callable[[bytes], object]]:
