@@ -7,6 +7,7 @@ with it and the daemon reads it, so the daemon sees exactly what it would see li
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -42,6 +43,8 @@ EXPECTED = {"turn-by-turn": AttackType.TURN_BY_TURN, "overshoot": AttackType.OVE
 CLEAN_LEAD_S = 90.0
 GAP_S = 20.0
 MATCH_AFTER_END_S = 2.0
+DEMO_GPS_RATE_HZ = 10.0
+"""The built-in drives are hdd-like, fixes at 100 Hz: replayed as a 10 Hz receiver's."""
 
 log = logging.getLogger("gpsguard.demo")
 
@@ -190,17 +193,22 @@ class ScenarioResult:
 def run_scenario(out: Path, speed: float, drive: Drive, specs: list[attacks.AttackSpec],
                  nmea_filter: Callable[[float, bytes], bytes | None] | None = None,
                  announce: bool = True,
-                 device_gone: Sequence[tuple[float, float]] = ()) -> ScenarioResult:
+                 device_gone: Sequence[tuple[float, float]] = (),
+                 gps_rate_hz: float | None = DEMO_GPS_RATE_HZ) -> ScenarioResult:
     """Replay ``drive`` with ``specs`` into an in-process daemon; score its alerts.
 
     ``nmea_filter(t_rel_s, data)`` may rewrite or drop (None) each NMEA epoch — a GPS outage.
     ``device_gone``: (from, to) drive seconds during which the GPS device does not exist.
+    ``gps_rate_hz``: the fixes resampled onto this rate; None: every fix at its recorded time
+    (a 1 Hz or a recorded drive). ``facts["gps_fixes"]`` says what became of them.
     """
-    track = attacked_track(drive, specs, 10.0)
+    track = attacked_track(drive, specs, gps_rate_hz)
     codec = FrameCodec()
     events = list(drive_events(drive, track, codec))
-    return run_events(out, speed, lambda channel, port, d: demo_config_text(d, channel, port),
-                      events, specs, nmea_filter, announce, device_gone=device_gone)
+    result = run_events(out, speed, lambda channel, port, d: demo_config_text(d, channel, port),
+                        events, specs, nmea_filter, announce, device_gone=device_gone)
+    result.facts["gps_fixes"] = dataclasses.asdict(track.counts) if track.counts else None
+    return result
 
 
 ConfigText = Callable[[str, str, Path], str]
@@ -362,6 +370,7 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: Iterabl
              "replay_late_s": stats.late_s, "replay_skipped_frames": stats.skipped_frames,
              "replay_gaps": stats.gaps,
              "gps_source": daemon.gps.stats,
+             "nmea_epochs": daemon.nmea.stats.epochs,
              "nmea_bad": dict(daemon.nmea.stats.bad_by_kind),
              "nmea_garbage_bytes": daemon.nmea.stats.garbage_bytes}
     return ScenarioResult(outcomes, false_alarms, capture, start_s, facts)
