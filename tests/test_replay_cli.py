@@ -109,6 +109,21 @@ def test_a_regular_10hz_session_replays_the_same_bytes_by_default_and_at_10hz(
     assert default == at_10 and default.count(b"$GPRMC") > 1000
 
 
+def test_repeated_rows_of_a_session_are_said_even_when_quiet(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    drive = synthesize_drive(4, 1.0, "consumer")
+    csv = hdd.write_drive(drive, tmp_path / "twice")
+    for name, line in (("rtk_pos.csv", 5), ("rtk_pos.csv", 9), ("vel.csv", 3)):
+        lines = (csv / name).read_text().splitlines(keepends=True)
+        (csv / name).write_text("".join(lines[:line] + [lines[line]] + lines[line:]))
+    nmea = replay_nmea([str(tmp_path / "twice"), "--quiet"])
+    assert nmea.count(b"$GPGGA") == drive.gps_t_s.size
+    err = capsys.readouterr().err
+    assert (f"GPS: {drive.gps_t_s.size + 2} fixes recorded, {drive.gps_t_s.size} written at their "
+            "recorded times; 2 repeat an earlier fix's time") in err
+    assert "vel.csv: 1 exact duplicate rows, not sent twice" in err
+
+
 def test_a_recorded_log_is_not_resampled(tmp_path: Path) -> None:
     done = subprocess.run(
         [sys.executable, "-m", "gpsguard", "replay", str(FIXTURE / "rav4.log"), "--nmea",

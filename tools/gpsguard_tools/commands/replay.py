@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import signal
 import sys
@@ -146,7 +147,7 @@ def _source(args: argparse.Namespace) -> Source:
                                        args.drift_mps)
         first, last = events[0].t_s, events[-1].t_s
         return (lambda: iter(events)), last - first, first, counts
-    drive, _ = hdd.read_drive(args.session)
+    drive, report = hdd.read_drive(args.session)
     specs = plan_attacks(drive, [parse_attack(a) for a in args.attack], args.seed,
                          args.drift_mps)
     track = attacked_track(drive, specs, args.gps_rate)
@@ -158,7 +159,21 @@ def _source(args: argparse.Namespace) -> Source:
     codec = FrameCodec()
     first = float(min(drive.speed_t_s[0], drive.yaw_t_s[0], track.t_s[0]))
     last = float(max(drive.speed_t_s[-1], drive.yaw_t_s[-1], track.t_s[-1]))
-    return (lambda: session_events(drive, track, codec)), last - first, first, track.counts
+    return (lambda: session_events(drive, track, codec)), last - first, first, \
+        _with_read_duplicates(track.counts, report)
+
+
+def _with_read_duplicates(counts: TrackCounts | None, report: hdd.ReadReport) -> TrackCounts | None:
+    """The counts with the fix rows the HDD reader dropped as exact repeats; CAN ones said."""
+    for name in ("vel.csv", "yaw.csv"):
+        if report.duplicates_dropped.get(name):
+            print(f"gpsguard replay: {name}: {report.duplicates_dropped[name]} exact duplicate "
+                  "rows, not sent twice", file=sys.stderr)
+    repeated = report.duplicates_dropped.get("rtk_pos.csv", 0)
+    if counts is None or not repeated:
+        return counts
+    return dataclasses.replace(counts, recorded=counts.recorded + repeated,
+                               duplicates=counts.duplicates + repeated)
 
 
 def _say_gps(counts: TrackCounts, quiet: bool) -> None:
