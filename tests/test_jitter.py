@@ -55,10 +55,17 @@ def test_a_jittered_1hz_drive_looks_like_a_loggers(consumer: Drive) -> None:
 def test_polling_stamps_the_latest_fix_with_the_polls_time(consumer: Drive) -> None:
     drive = polled(consumer, np.random.default_rng(3))
     interval = np.diff(drive.gps_t_s)
-    assert interval.min() >= 0.14 and interval.max() <= 0.44
+    assert interval.min() >= 0.14 and np.sort(interval)[-2] <= 0.44  # and one across the tunnel
     source = np.searchsorted(consumer.gps_t_s, drive.gps_t_s, side="right") - 1
     assert np.array_equal(drive.lat_deg, consumer.lat_deg[source])
-    assert np.all(consumer.gps_t_s[source] <= drive.gps_t_s)
+    assert np.all(drive.gps_t_s - consumer.gps_t_s[source] <= 0.15)
+
+
+def test_polling_through_an_outage_records_no_fix(consumer: Drive) -> None:
+    (tunnel,) = consumer.metadata["gps_outages"]
+    drive = polled(consumer, np.random.default_rng(3))
+    inside = (drive.gps_t_s > tunnel["start_unix_s"] + 0.15) & (drive.gps_t_s < tunnel["end_unix_s"])
+    assert not inside.any()
 
 
 def test_polling_a_slower_receiver_repeats_its_positions(consumer: Drive) -> None:

@@ -36,8 +36,8 @@ def nmea_stamps_s(drive: Drive, rate_hz: float | None = None) -> list[float]:
                     if e.kind == "nmea" and isinstance(e.payload, bytes))
     reader = NmeaReader()
     epochs = reader.feed(data, 0.0) + reader.flush(1e9)
-    return [datetime(*e.utc_date.timetuple()[:3], tzinfo=UTC).timestamp() + e.utc_time_s
-            for e in epochs if e.utc_date is not None]
+    return [datetime(e.utc_date.year, e.utc_date.month, e.utc_date.day, tzinfo=UTC).timestamp()
+            + e.utc_time_s for e in epochs if e.utc_date is not None]
 
 
 def test_every_fix_of_a_jittered_1hz_drive_is_written_at_its_time(one_hz: Drive) -> None:
@@ -116,3 +116,19 @@ def test_attacks_are_resampled_with_the_fixes(consumer: Drive) -> None:
     ce, cn = frame.to_east_north(clean.lat_deg, clean.lon_deg)
     expected_e, expected_n = attacks.offsets(spec, track.t_s, ce, cn)
     assert np.allclose(e - ce, expected_e, atol=1e-6) and np.allclose(n - cn, expected_n, atol=1e-6)
+
+
+def test_a_position_jump_no_receiver_could_report_is_written_without_a_speed(
+        consumer: Drive) -> None:
+    lat = consumer.lat_deg.copy()
+    lat[100] += 0.005  # 556 m away for one 0.1 s fix: a glitch in the recording
+    glitch = dataclasses.replace(consumer, lat_deg=lat)
+    track = gps_track(glitch)
+    assert track.counts is not None and track.counts.unknown_speed == 2  # there and back
+    assert "2 jump faster than 200 m/s from the fix before" in track.counts.summary()
+    data = b"".join(e.payload for e in drive_events(glitch, track, FrameCodec())
+                    if e.kind == "nmea" and isinstance(e.payload, bytes))
+    reader = NmeaReader()
+    epochs = reader.feed(data, 0.0) + reader.flush(1e9)
+    assert len(epochs) == consumer.gps_t_s.size
+    assert [e.speed_mps is None for e in epochs[99:103]] == [False, True, True, False]

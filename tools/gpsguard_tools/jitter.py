@@ -35,6 +35,8 @@ JITTER_SD_S = 0.02
 JITTER_MAX_S = 0.05
 POLL_MIN_S = 0.14
 POLL_MAX_S = 0.44
+STALE_INTERVALS = 1.5
+"""A polled fix older than this many of the receiver's fix intervals is no fix (an outage)."""
 
 
 def at_rate(drive: Drive, rate_hz: float) -> Drive:
@@ -73,8 +75,10 @@ def poll_fixes(drive: Drive, rng: np.random.Generator, min_interval_s: float = P
     """The latest fix read at polls spaced uniform(``min_interval_s``, ``max_interval_s``) apart.
 
     Each poll is stamped with its own time and carries the newest fix at or before it: a
-    receiver slower than the polling gives the same position under several stamps. The first
-    poll falls within ``max_interval_s`` after the first fix.
+    receiver slower than the polling gives the same position under several stamps. A poll
+    whose newest fix is older than ``STALE_INTERVALS`` median fix intervals (an outage: the
+    receiver has no fix to give) records nothing. The first poll falls within
+    ``max_interval_s`` after the first fix.
     """
     if not 0 < min_interval_s <= max_interval_s:
         raise ValueError("need 0 < min_interval_s <= max_interval_s, got "
@@ -89,6 +93,9 @@ def poll_fixes(drive: Drive, rng: np.random.Generator, min_interval_s: float = P
     if poll_s.size == 0:
         raise ValueError(f"{drive.name}: too short to poll every {mean_s:g} s")
     source = np.searchsorted(drive.gps_t_s, poll_s, side="right") - 1
+    period_s = float(np.median(np.diff(drive.gps_t_s))) if drive.gps_t_s.size > 1 else np.inf
+    fresh = poll_s - drive.gps_t_s[source] <= STALE_INTERVALS * period_s
+    poll_s, source = poll_s[fresh], source[fresh]
     return _with_fixes(drive, poll_s, source,
                        {"step": "poll_fixes", "min_interval_s": float(min_interval_s),
                         "max_interval_s": float(max_interval_s)})

@@ -20,6 +20,7 @@ each carries its UTC, from which the daemon places it, so a late write cannot mo
 from __future__ import annotations
 
 import heapq
+import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -37,10 +38,14 @@ from gpsguard_tools.replay_track import gps_track as gps_track
 
 def nmea_epoch(t_unix_s: float, lat: float, lon: float, speed_mps: float, course_deg: float,
                talker: str = "GP") -> bytes:
-    """GGA then RMC, as a receiver sends an epoch, stamped ``t_unix_s`` to the nearest 10 ms."""
+    """GGA then RMC, as a receiver sends an epoch, stamped ``t_unix_s`` to the nearest 10 ms.
+
+    A speed that is not finite (unknown) leaves RMC's speed field empty.
+    """
     utc = datetime.fromtimestamp(round(t_unix_s / NMEA_RESOLUTION_S) * NMEA_RESOLUTION_S, tz=UTC)
+    speed = speed_mps if math.isfinite(speed_mps) else None
     return (format_gga(utc, lat, lon, talker=talker)
-            + format_rmc(utc, lat, lon, speed_mps, course_deg, talker=talker)).encode("ascii")
+            + format_rmc(utc, lat, lon, speed, course_deg, talker=talker)).encode("ascii")
 
 
 @dataclass(order=True)

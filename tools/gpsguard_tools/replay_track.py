@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gpsguard.core.geo import LocalFrame
+from gpsguard.nmea import MAX_SPEED_MPS
 from gpsguard_tools.drive import F64, Drive
 
 NMEA_RESOLUTION_S = 0.01
@@ -56,6 +57,8 @@ class TrackCounts:
     """Grid epochs in a gap too long to bridge: not written."""
     off_grid: int = 0
     """Fixes that are no resampled epoch's own: not written (they shape interpolated ones)."""
+    unknown_speed: int = 0
+    """Epochs whose position jumped faster than a receiver reports: speed field left empty."""
     median_interval_s: float = 0.0
 
     def summary(self) -> str:
@@ -70,6 +73,9 @@ class TrackCounts:
             if self.in_gaps:
                 text += (f", {self.in_gaps:,} grid epochs in gaps over "
                          f"{BRIDGE_INTERVALS * self.median_interval_s:.3g} s not written")
+        if self.unknown_speed:
+            text += (f"; {self.unknown_speed:,} jump faster than {MAX_SPEED_MPS:g} m/s from the "
+                     "fix before, their speed left empty")
         if self.duplicates:
             text += (f"; {self.duplicates:,} repeat an earlier fix's time (to NMEA's 10 ms), "
                      "not written again")
@@ -94,6 +100,7 @@ class GpsTrack:
     lat_deg: F64
     lon_deg: F64
     speed_mps: F64
+    """NaN where unknown (``TrackCounts.unknown_speed``)."""
     course_deg: F64
     counts: TrackCounts | None = None
     """What became of the drive's fixes (None for fixes read from an NMEA file)."""
@@ -155,6 +162,10 @@ def gps_track(drive: Drive, rate_hz: float | None = None,
     jump = speed > true_speed + JUMP_MPS
     speed = np.where(jump, true_speed, speed)
     course = np.where(jump, true_course, course)
+    # a glitch in the recording (or a stale fix re-stamped): no receiver reports such a speed
+    unknown = ~(speed <= MAX_SPEED_MPS)
+    counts.unknown_speed = int(np.count_nonzero(unknown))
+    speed = np.where(unknown, np.nan, speed)
     lat, lon = frame.to_lat_lon(e, n)
     return GpsTrack(t, lat, lon, speed, course, counts)
 
