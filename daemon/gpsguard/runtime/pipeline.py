@@ -1,12 +1,15 @@
 """The live pipeline: decoded CAN samples and NMEA epochs in, Verdicts out. Pure logic.
 
-Each GPS epoch is placed on the daemon clock (``timebase``), the time since the previous
-epoch is cut into 0.1 s steps, and each step's 10 grid samples (at the middles of their
-10 ms slots) are taken from the CAN ring buffers. Every step goes through the same
-front end, predictor and monitor that ``gpsguard evaluate`` runs; the fix is given to the
+Each GPS epoch is placed on the 0.1 s grid of the receiver's UTC by the rule ``gpsguard
+evaluate`` uses (``core.placement``: the epoch nearest to the fix, the grid anchored at the
+first fix after each restart), and on the daemon clock (``timebase``). The time since the
+previous placed epoch is cut into 0.1 s steps ending at the fix's epoch, and each step's
+10 grid samples (at the middles of their 10 ms slots) are taken from the CAN ring buffers.
+Every step goes through the same front end, predictor and monitor that ``gpsguard
+evaluate`` runs; the fix, moved to its epoch along the GPS's own velocity, is given to the
 last step. A receiver slower than 10 Hz therefore gets the predicted displacement summed
-over the consecutive windows between its fixes; a faster one (20 Hz) is decimated to 10 Hz.
-Receiver rates whose epochs fall on the 0.1 s grid work exactly: 1, 2, 5, 10 and 20 Hz.
+over the consecutive windows between its fixes; a faster one is decimated to one fix per
+epoch. Fix times off the grid (a receiver at any rate, jittered stamps) are placed too.
 """
 
 from __future__ import annotations
@@ -19,13 +22,13 @@ from gpsguard.core.epoch import run_epoch
 from gpsguard.core.geo import LocalFrame
 from gpsguard.core.monitor import GpsFix, Monitor, Verdict
 from gpsguard.core.motion import MotionFrontEnd
+from gpsguard.core.placement import EpochMover, EpochPlacer, Placement
 from gpsguard.core.predictor import Predictor
 from gpsguard.nmea import GpsEpoch
 from gpsguard.runtime.buffers import SignalBuffer
 from gpsguard.runtime.timebase import UtcTracker
 
 STEP_S = WINDOW_SAMPLES * GRID_DT_S
-DECIMATE_TOLERANCE_S = 0.005
 LAST_SAMPLE_BEFORE_FIX_S = 0.5 * GRID_DT_S
 """The last grid sample of an epoch's window sits at the middle of its last 10 ms slot."""
 CAN_HOLD_S = 0.02
@@ -39,9 +42,9 @@ MAX_STEPS = 30
 class PlacedEpoch:
     epoch: GpsEpoch
     t_s: float
-    """The fix's time on the daemon clock."""
+    """The time of the fix's epoch on the daemon clock."""
     utc_s: float
-    """Its UTC time, unwrapped across midnights."""
+    """The fix's UTC time, unwrapped across midnights."""
     after_link_loss: bool = False
     """The first epoch after the GPS link was lost and reopened: no displacement across the gap."""
     steps: int | None = 1
@@ -49,6 +52,8 @@ class PlacedEpoch:
     repeated or out-of-order epoch, or every other one of a receiver faster than 10 Hz)."""
     restart: bool = False
     """A GPS gap or a jump of the receiver's clock before this epoch: one step, from afresh."""
+    offset_s: float = 0.0
+    """The fix's time minus its epoch's (``core.placement``)."""
 
     @property
     def dropped(self) -> bool:
@@ -80,11 +85,25 @@ class LivePipeline:
         self.can_hold_s = can_hold_s
         self.utc = UtcTracker()
         self.frame: LocalFrame | None = None
-        self._last_utc_s: float | None = None
-        self.dropped_epochs = 0
-        self.decimated_epochs = 0
-        self.utc_jumps = 0
+        self.placer = EpochPlacer(restart_after_steps=MAX_STEPS)
+        self.mover = EpochMover()
+        self.judged_fixes = 0
+        """Epochs with a fix that got a verdict: what ``gpsguard evaluate`` counts as judged."""
+
+    @property
+    def dropped_epochs(self) -> int:
+        """Epochs repeated or out of order (``core.placement.Drop``)."""
+        return self.placer.counts.repeated + self.placer.counts.out_of_order
+
+    @property
+    def decimated_epochs(self) -> int:
+        """Epochs of a receiver faster than the grid, one fix per epoch kept."""
+        return self.placer.counts.decimated
+
+    @property
+    def utc_jumps(self) -> int:
         """Epochs whose UTC was more than MAX_STEPS steps behind the previous one's."""
+        return self.placer.counts.jumps_back
 
     def on_speed(self, t_s: float, speed_mps: float) -> None:
         self.speed.append(t_s, speed_mps)
@@ -93,34 +112,14 @@ class LivePipeline:
         self.yaw_rate.append(t_s, yaw_rate_rps_left)
 
     def place(self, epoch: GpsEpoch, after_link_loss: bool = False) -> PlacedEpoch:
-        """Put an epoch on the daemon clock (call once, when it arrives)."""
+        """Put an epoch on the grid and the daemon clock (call once, when it arrives). The
+        steps come from the receiver's own clock (exact); the mapping onto the daemon clock
+        only places the CAN window, so a late delivery never stretches it."""
         t_fix = self.utc.map(epoch.utc_time_s, epoch.receive_s) - self.gps_latency_s
-        steps, restart = self._count_steps(self.utc.utc_s)
-        return PlacedEpoch(epoch, t_fix, self.utc.utc_s, after_link_loss, steps, restart)
-
-    def _count_steps(self, utc_s: float) -> tuple[int | None, bool]:
-        """The steps since the previous epoch placed (see ``PlacedEpoch.steps``). Counted as
-        epochs are placed; they are processed in the same order. The interval comes from the
-        receiver's own clock (exact); the mapping onto the daemon clock only places the CAN
-        window, so a late delivery never stretches it."""
-        if self._last_utc_s is None:
-            self._last_utc_s = utc_s
-            return 0, False
-        elapsed = utc_s - self._last_utc_s
-        if -MAX_STEPS * STEP_S <= elapsed <= 0.0:
-            self.dropped_epochs += 1  # a repeated or out-of-order epoch
-            return None, False
-        if 0.0 < elapsed < STEP_S - DECIMATE_TOLERANCE_S:
-            self.decimated_epochs += 1  # a receiver faster than 10 Hz: every other one
-            return None, False
-        steps = int(round(elapsed / STEP_S))
-        self._last_utc_s = utc_s
-        if not 0 < steps <= MAX_STEPS:
-            # a GPS gap, or the receiver's clock jumped (a reset; a spoofer). Backwards too:
-            # waiting for UTC to pass the old time again would blind the detector for that long
-            self.utc_jumps += elapsed < 0.0
-            return 1, True
-        return steps, False
+        placement = self.placer.place(self.utc.utc_s)
+        return PlacedEpoch(epoch, t_fix - (placement.offset_s if placement.placed else 0.0),
+                           self.utc.utc_s, after_link_loss, _steps(placement),
+                           placement.restart, placement.offset_s)
 
     def can_ready(self, placed: PlacedEpoch) -> bool:
         """Can the epoch be judged now? Yes once each CAN signal's newest frame is at most
@@ -140,14 +139,17 @@ class LivePipeline:
         if placed.after_link_loss:
             # whatever the receiver says next, it is not compared with a fix from before the gap
             self.monitor.restart_gps()
-        fix = self._fix(epoch, t_fix)
+            self.mover.forget()
+        fix = self._fix(epoch, t_fix, placed)
         if steps is None:
             return None
         if steps == 0:
             return EpochResult(t_fix, None, False)
         if placed.restart:
             self.monitor.sensors_lost()
-        return self._run_steps(t_fix - steps * STEP_S, t_fix, steps, fix)
+        result = self._run_steps(t_fix - steps * STEP_S, t_fix, steps, fix)
+        self.judged_fixes += result.verdict is not None
+        return result
 
     def _run_steps(self, start: float, end: float, steps: int, fix: GpsFix | None) -> EpochResult:
         step = (end - start) / steps
@@ -165,15 +167,25 @@ class LivePipeline:
                                 fix if j == steps - 1 else None)
         return EpochResult(end, verdict, stale)
 
-    def _fix(self, epoch: GpsEpoch, t_fix: float) -> GpsFix | None:
+    def _fix(self, epoch: GpsEpoch, t_fix: float, placed: PlacedEpoch) -> GpsFix | None:
         if not epoch.valid or epoch.lat_deg is None or epoch.lon_deg is None:
             return None
         if self.frame is None or _far(self.frame, epoch.lat_deg, epoch.lon_deg):
             self.frame = LocalFrame(epoch.lat_deg, epoch.lon_deg)
             self.monitor.restart_gps()  # a new frame: no displacement across it
+            self.mover.forget()
         east, north = self.frame.point_to_east_north(epoch.lat_deg, epoch.lon_deg)
+        if not placed.dropped:
+            east, north = self.mover.at_epoch(placed.utc_s, placed.offset_s, east, north)
         # speed is derived from the fixes, as in calibration (HDD has no Doppler speed)
         return GpsFix(t_fix, east, north)
+
+
+def _steps(placement: Placement) -> int | None:
+    """``PlacedEpoch.steps`` of a placement: one step from afresh after a restart."""
+    if not placement.placed:
+        return None
+    return 1 if placement.restart else placement.steps
 
 
 def _far(frame: LocalFrame, lat_deg: float, lon_deg: float) -> bool:
