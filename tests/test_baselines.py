@@ -29,7 +29,13 @@ from gpsguard_tools.baselines import (
     _propagate,
     chi2_gate_monitor,
 )
-from gpsguard_tools.prepare import EpochMonitor, PreparedDrive, epoch_fixes, run_monitor
+from gpsguard_tools.prepare import (
+    EpochMonitor,
+    PreparedDrive,
+    epoch_fixes,
+    place_fixes,
+    run_monitor,
+)
 
 EPOCH_S = 0.1
 GATE = 5.0
@@ -317,9 +323,12 @@ def test_run_monitor_drives_the_row_like_any_other() -> None:
     east = np.array([ep.east_m for ep in epochs])
     north = np.array([ep.north_m for ep in epochs])
     north[t > 30.0] += 10.0
+    gps_t, east, north = (np.concatenate([[0.0], x]) for x in (t, east, north))  # + the anchor
+    _, fix_epoch, fix_offset, counts = place_fixes(gps_t)
     prepared = PreparedDrive("synthetic", LocalFrame(37.39, -122.05), 0.0, t,
-                             [ep.motion for ep in epochs], t, east, north, EPOCH_S,
-                             np.array([ep.motion.speed_mps for ep in epochs]))
+                             [ep.motion for ep in epochs], gps_t, east, north, EPOCH_S,
+                             np.array([ep.motion.speed_mps for ep in epochs]), fix_epoch,
+                             fix_offset, counts)
     bodies: list[NDArray[np.float64] | None] = [ep.body for ep in epochs]
     result = run_monitor(chi2_gate_monitor(0.05), prepared, bodies,
                          epoch_fixes(prepared, east, north))

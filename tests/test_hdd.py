@@ -278,6 +278,22 @@ def test_exact_duplicate_rows_are_dropped_and_counted(session: Path) -> None:
     np.testing.assert_array_equal(drive.speed_kmh, original.speed_kmh)
 
 
+def test_fixes_stay_in_file_order_with_their_repeats_for_placing(session: Path) -> None:
+    """A logger's repeated or out-of-order fix is not the reader's to judge: the epoch
+    placement drops and counts it (core.placement), so the reader keeps rtk_pos.csv as is."""
+    original, _ = read_drive(session)
+    path = find_csv_dir(session) / "rtk_pos.csv"
+    lines = lines_of(path)
+    set_lines(path, lines[:40] + [lines[38], lines[39]] + lines[40:])
+    drive, report = read_drive(session)
+
+    assert report.duplicates_dropped["rtk_pos.csv"] == 0
+    assert report.rows["rtk_pos.csv"] == len(lines) + 1
+    np.testing.assert_array_equal(drive.gps_t_s[:39], original.gps_t_s[:39])
+    np.testing.assert_array_equal(drive.gps_t_s[39:41], original.gps_t_s[37:39])
+    np.testing.assert_array_equal(drive.gps_t_s[41:], original.gps_t_s[39:])
+
+
 def assert_names(exc: pytest.ExceptionInfo[HddFormatError], path: Path, line: int) -> None:
     message = str(exc.value)
     assert str(path) in message
@@ -358,7 +374,7 @@ def break_line(path: Path, line: int, edit: str) -> None:
     [
         ("vel.csv", "nan", 7, "speed is not finite"),
         ("yaw.csv", "inf", 120, r"yaw\(degree/s\) is not finite"),
-        ("rtk_pos.csv", "backwards", 40, "goes backwards"),
+        ("yaw.csv", "backwards", 40, "goes backwards"),
         ("vel.csv", "conflict", 9, "repeats line 8 with different values"),
         ("rtk_pos.csv", "short", 33, "expected 4 comma-separated fields"),
         ("yaw.csv", "text", 501, "is not a number: 'fast'"),

@@ -231,7 +231,11 @@ def _read_table(csv_dir: Path, name: str, report: ReadReport) -> tuple[str, F64,
     time_col = 1 if variant == "2017" else 0
     if name == "rtk_pos.csv":
         _check_degrees(path, table[:, time_col + 1 :])
-    table, dropped = _drop_exact_duplicates(path, table, time_col)
+        # fixes stay in file order, as a receiver delivered them: placing them on their epochs
+        # drops a repeated or out-of-order one and counts it (core.placement)
+        dropped = 0
+    else:
+        table, dropped = _drop_exact_duplicates(path, table, time_col)
     report.rows[name] = len(table)
     report.duplicates_dropped[name] = dropped
     if dropped:
