@@ -38,6 +38,7 @@ from gpsguard.core.monitor import GpsFix
 from gpsguard.core.predictor import Predictor
 from gpsguard.core.reference import ReferenceConfig
 from gpsguard.core.steps import StepHold, step_tolerance_m
+from gpsguard.errors import BadInputError
 from gpsguard_tools.calibrate_consistency import (
     ConsistencySamples,
     observing_calibration,
@@ -287,7 +288,8 @@ def calibration_from_section(section: dict[str, Any]) -> Calibration:
 def _thresholds(errors: Sequence[CleanErrors], predictor: Predictor) -> dict[str, Any]:
     disp = np.concatenate([e.displacement_m for e in errors])
     if disp.size < 2:
-        raise ValueError("calibration needs at least two compared epochs of clean driving")
+        raise BadInputError(f"{', '.join(e.session for e in errors)}: calibration needs at "
+                            "least two compared epochs of clean driving")
     disp_max = [float(e.displacement_m.max()) for e in errors if e.displacement_m.size]
     speed_max = [float(e.speed_mps.max()) for e in errors if e.speed_mps.size]
     still_max = [float(e.standstill_offset_m.max()) for e in errors

@@ -57,6 +57,7 @@ from gpsguard.core.consistency import (
     Persistence,
     cusum_step,
 )
+from gpsguard.errors import BadInputError
 
 HORIZONS_S = (10.0, 60.0)
 MARKOV_TAUS_S = (15.0, 30.0, 60.0, 120.0, 240.0)
@@ -136,6 +137,10 @@ class ConsistencySamples:
                                   np.zeros(int(keep.sum()), dtype=bool))
 
 
+def _names(samples: Sequence[ConsistencySamples]) -> str:
+    return ", ".join(s.session for s in samples)
+
+
 def _nonnegative_fit(a: NDArray[np.float64],
                      b: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
     """(x, cost) of min |a x − b| with x ≥ 0, by trying every subset of the few columns."""
@@ -166,7 +171,8 @@ def fit_error_model(samples: Sequence[ConsistencySamples], gps_noise_m: float,
     d = np.concatenate([s.distance_m for s in samples])
     lever = np.concatenate([s.lever_m_s for s in samples])
     if r.size < 10:
-        raise ValueError("consistency calibration needs more clean driving (no horizon judged)")
+        raise BadInputError(f"{_names(samples)}: the consistency calibration needs more clean "
+                            "driving (no horizon judged)")
     # each horizon weighs the same: scale rows by the inverse of their typical r²
     hz = np.concatenate([s.horizon_s for s in samples])
     weight = np.ones(r.size)
@@ -342,7 +348,8 @@ def horizon_limits(samples: Sequence[ConsistencySamples], model: ErrorModel,
             per_session.append(z)
         all_z = np.concatenate(per_session)
         if all_z.size == 0:
-            raise ValueError(f"consistency calibration: no fix judged over the {h:g} s horizon")
+            raise BadInputError(f"{_names(samples)}: the consistency calibration needs more "
+                                f"clean driving (no fix judged over the {h:g} s horizon)")
         z_max = [float(z.max()) for z in per_session if z.size]
         z_threshold = max(MIN_Z_MARGIN, margin_of(z_max)) * max(z_max)
         slack = (CUSUM_SLACK * z_threshold if slack_percentile is None

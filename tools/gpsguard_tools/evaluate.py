@@ -40,8 +40,10 @@ from gpsguard_tools import attacks, hdd
 from gpsguard_tools.metrics import alarm_onsets, run_metrics
 from gpsguard_tools.prepare import (
     EpochMonitor,
+    FixCounts,
     PreparedDrive,
     epoch_fixes,
+    fix_counts,
     predict_bodies,
     prepare_drive,
     run_monitor,
@@ -81,6 +83,8 @@ class TaskResult:
     clean_alarms: dict[str, int]
     clean_hours: float
     epochs: int
+    fixes: list[FixCounts] = field(default_factory=list)
+    """The clean run's: the session's fixes, and how many the gpsguard row judged."""
 
 
 class Rows:
@@ -175,6 +179,8 @@ def run_task(setup: EvalSetup, session_index: int, path: str, attack: str) -> Ta
             run = run_monitor(factory(), prepared, bodies[key], clean)
             result.clean_alarms[row] = alarm_onsets(run.alarmed, run.decided)
             result.epochs += len(clean)
+            if row == ROWS[0]:
+                result.fixes.append(fix_counts(prepared, int(run.decided.sum())))
         result.clean_hours = float(prepared.epoch_t_s[-1] - prepared.t0_s) / 3600.0
         return result
     track = attack_track(prepared)

@@ -121,7 +121,13 @@ def report_markdown(report: dict[str, Any]) -> str:
             mean = report["detectors"][row].get(attack, {}).get("accuracy", {}).get("mean")
             cells.append("n/a" if mean is None else f"{100 * mean:.2f}")
         lines.append(f"| {attack} | {paper:.2f} | " + " | ".join(cells) + " |")
-    lines += ["", "## Clean drives", "", "| detector | false alarms | per hour |", "|---|---|---|"]
+    lines += ["", "## Clean drives", ""]
+    if fixes := report.get("fixes"):
+        decimated = sum(f["dropped"].get("decimated", 0) for f in fixes.values())
+        lines += [f"Fixes judged (gpsguard row): {sum(f['judged'] for f in fixes.values()):,}"
+                  f" of {sum(f['read'] for f in fixes.values()):,} read ({decimated:,} of them"
+                  " decimated to one per 0.1 s epoch).", ""]
+    lines += ["| detector | false alarms | per hour |", "|---|---|---|"]
     for row, c in report["clean"].items():
         per_hour = c["false_alarms_per_hour"]
         lines.append(f"| {row} | {c['false_alarms']} in {c['hours']:.2f} h | "

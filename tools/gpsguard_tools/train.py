@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from gpsguard.core.build import build_monitor, observing_thresholds
 from gpsguard.core.epoch import replayed, run_epoch
 from gpsguard.core.predictor import LAYER_SIZES, DeadReckoningPredictor, MlpPredictor
-from gpsguard_tools.prepare import PreparedDrive, epoch_fixes, predict_bodies
+from gpsguard_tools.prepare import FixCounts, PreparedDrive, epoch_fixes, fix_counts, predict_bodies
 
 DEFAULT_SAMPLES = 120_000
 DEFAULT_EPOCHS = 200
@@ -40,6 +40,8 @@ class TrainingSet:
     inputs: NDArray[np.float64]
     targets: NDArray[np.float64]
     sessions: list[str]
+    fixes: list[FixCounts] = field(default_factory=list)
+    """Per session used: its fixes, judged = the fixes that gave a window."""
 
 
 @dataclass
@@ -55,6 +57,7 @@ class TrainingResult:
 def collect_windows(drives: Sequence[PreparedDrive], limit: int = DEFAULT_SAMPLES) -> TrainingSet:
     """Windows and body-frame GPS targets from clean drives, in drive order, up to ``limit``."""
     inputs, targets, names = [], [], []
+    counts: list[FixCounts] = []
     total = 0
     dr = DeadReckoningPredictor()
     for drive in drives:
@@ -62,12 +65,13 @@ def collect_windows(drives: Sequence[PreparedDrive], limit: int = DEFAULT_SAMPLE
         inputs.append(x)
         targets.append(y)
         names.append(drive.name)
+        counts.append(fix_counts(drive, x.shape[0]))
         total += x.shape[0]
         if total >= limit:
             break
     all_x = np.concatenate(inputs)[:limit]
     all_y = np.concatenate(targets)[:limit]
-    return TrainingSet(all_x, all_y, names)
+    return TrainingSet(all_x, all_y, names, counts)
 
 
 def _drive_windows(drive: PreparedDrive,

@@ -17,6 +17,7 @@ from gpsguard_tools.calibrate import (
     reference_baseline_m,
     step_offsets,
 )
+from gpsguard_tools.prepare import fix_counts, refuse_sessions
 from gpsguard_tools.progress import bar
 from gpsguard_tools.sessions import load_prepared
 
@@ -45,6 +46,12 @@ def run(args: argparse.Namespace) -> int:
                 errors.append(clean_errors(drive, predictor, baseline, receiver=receiver))
                 progress.update(1)
             errors_by_name[predictor.name] = errors
+            if predictor is predictors[0]:
+                counts = [fix_counts(d, e.t_s.size) for d, e in zip(drives, errors, strict=True)]
+                progress.clear()
+                for c in counts:
+                    print(c.summary("compared"))
+                refuse_sessions(counts, "compared")
             sections[predictor.name] = calibrate(errors, predictor, baseline > 0)
             if baseline > 0:
                 sections[predictor.name]["reference_baseline_m"] = baseline

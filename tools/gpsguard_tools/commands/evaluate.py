@@ -10,6 +10,7 @@ from pathlib import Path
 from gpsguard.commands.argtypes import non_negative_int, positive_float, positive_int
 from gpsguard_tools import attacks, hdd
 from gpsguard_tools.evaluate import bundled_profile, default_jobs, default_setup, evaluate
+from gpsguard_tools.prepare import refuse_sessions
 from gpsguard_tools.progress import bar
 from gpsguard_tools.report import build_report, write_report
 
@@ -47,13 +48,21 @@ def run(args: argparse.Namespace) -> int:
     n_tasks = len(sessions) * (len(setup.attack_kinds) + 1)
     with bar(n_tasks, "evaluating", "task", args.quiet) as progress:
         results, seconds = evaluate(sessions, setup, args.jobs, lambda: progress.update(1))
+    fixes = [c for r in results for c in r.fixes]
+    for counts in fixes:
+        print(counts.summary())
+    refuse_sessions(fixes)
     command = "gpsguard " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     report = build_report(results, profile, [s.name for s in sessions], setup.attack_kinds,
                           seconds, {"repeats": args.repeats, "seed": args.seed, "jobs": args.jobs,
                                     "drift_mps": args.drift_mps,
                                     "model": str(setup.model_path),
                                     "calibration": str(setup.calibration_path),
-                                    "command": command})
+                                    "command": command,
+                                    "fixes": {c.session: {
+                                        "read": c.read, "placed": c.placed,
+                                        "dropped": c.dropped, "judged": c.judged}
+                                        for c in fixes}})
     write_report(report, results, args.report_dir)
     print((args.report_dir / "report.md").read_text())
     print(f"wrote {args.report_dir}/report.json, report.md, roc.png")

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from gpsguard.artifacts import save_model
 from gpsguard.commands.argtypes import non_negative_int, positive_int
+from gpsguard_tools.prepare import refuse_sessions
 from gpsguard_tools.progress import bar
 from gpsguard_tools.sessions import load_prepared
 from gpsguard_tools.train import DEFAULT_EPOCHS, DEFAULT_SAMPLES, collect_windows, train_mlp
@@ -28,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     drives = load_prepared(args.sessions, args.quiet)
     data = collect_windows(drives, args.samples)
+    for c in data.fixes:
+        print(c.summary("gave a training window"))
+    refuse_sessions(data.fixes, "gave a training window")
     print(f"training on {data.inputs.shape[0]} windows from {len(data.sessions)} sessions")
     with bar(args.epochs, "training", "epoch", args.quiet) as progress:
         def report(epoch: int, train: float, val: float) -> None:
