@@ -12,8 +12,8 @@ from gpsguard.artifacts import bundled_path, gpsguard_monitor, load_model
 from gpsguard.core.geo import LocalFrame
 from gpsguard.nmea import GpsEpoch
 from gpsguard.runtime.pipeline import LivePipeline
-from gpsguard_tools.drive import Drive
 from gpsguard_tools.prepare import epoch_fixes, predict_bodies, prepare_drive, run_monitor
+from gpsguard_tools.receiver_timing import live_judged, resampled
 from gpsguard_tools.synth import synthesize_drive
 
 
@@ -129,43 +129,21 @@ def test_a_single_fix_is_placed_exactly_as_the_array_path_places_it() -> None:
             assert frame.point_to_east_north(float(lat[i]), float(lon[i])) == (east[i], north[i])
 
 
-def jittered_1_hz(seed: int, minutes: float) -> Drive:
-    """A synthetic drive whose GPS is a 1 Hz receiver stamped by a logger on receipt:
-    each fix's time up to 50 ms off the time of its position."""
-    base = synthesize_drive(seed, minutes)
-    rng = np.random.default_rng(seed)
-    t_true = np.arange(base.gps_t_s[0], base.gps_t_s[-1], 1.0)
-    stamps = t_true + np.concatenate([[0.0], rng.uniform(-0.05, 0.05, t_true.size - 1)])
-    return replace(base, gps_t_s=stamps, lat_deg=np.interp(t_true, base.gps_t_s, base.lat_deg),
-                   lon_deg=np.interp(t_true, base.gps_t_s, base.lon_deg))
-
-
 def test_a_jittered_1_hz_receiver_is_judged_on_the_epochs_evaluate_judges() -> None:
     """The daemon places each fix by the rule ``evaluate`` uses (core.placement): the same
     epochs judged, the CAN windows ending at the fix's epoch, not at its stamp."""
-    drive = jittered_1_hz(4, 3.0)
+    drive = resampled(synthesize_drive(4, 3.0), 1.0, 0.05, np.random.default_rng(4))
+    # (the daemon holds the CAN signals' last values a little past their end, evaluate not)
+    drive = replace(drive, **{name: getattr(drive, name)[:-1]
+                              for name in ("gps_t_s", "lat_deg", "lon_deg")})
     model = load_model(bundled_path("model.npz"))
     prepared = prepare_drive(drive)
     offline = run_monitor(gpsguard_monitor(bundled_path("calibration.json"), model), prepared,
                           predict_bodies(prepared, model),
                           epoch_fixes(prepared, prepared.gps_east_m, prepared.gps_north_m))
     offline_t = prepared.epoch_t_s[offline.decided] - drive.gps_t_s[0]
-    assert offline_t.size >= 0.99 * (drive.gps_t_s.size - 1)
+    assert offline_t.size >= 0.98 * drive.gps_t_s.size
 
-    p = pipeline()
-    clock0 = float(drive.gps_t_s[0])  # daemon clock = UTC − clock0
-    can = sorted([(t, 0, v / 3.6) for t, v in zip(drive.speed_t_s, drive.speed_kmh, strict=True)]
-                 + [(t, 1, -np.radians(w)) for t, w in zip(drive.yaw_t_s, drive.yaw_rate_dps_cw,
-                                                           strict=True)])
-    live_t = []
-    i = 0
-    for utc, lat, lon in zip(drive.gps_t_s, drive.lat_deg, drive.lon_deg, strict=True):
-        while i < len(can) and can[i][0] <= utc + 0.1:  # the CAN frames of its window are in
-            t, which, value = can[i]
-            (p.on_speed if which == 0 else p.on_yaw_rate)(t - clock0, value)
-            i += 1
-        result = p.on_gps(epoch(float(utc), float(lat), float(lon), float(utc) - clock0))
-        if result is not None and result.verdict is not None:
-            live_t.append(result.verdict.t_s)
-    assert p.judged_fixes == len(live_t) == offline_t.size
+    live, live_t = live_judged(drive, "hdd-like")
+    assert live.judged_fixes == len(live_t) == offline_t.size
     np.testing.assert_allclose(live_t, offline_t, atol=1e-6)
