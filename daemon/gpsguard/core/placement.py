@@ -116,7 +116,10 @@ class EpochPlacer:
         elapsed = t_s - self._last_s
         limit = self.restart_after_steps
         if limit is not None and elapsed < -limit * EPOCH_S:
+            # a receiver reset, a spoofer: waiting for the time to pass the old one again
+            # would blind the detector for that long
             self.counts.jumps_back += 1
+            self._intervals.clear()
             return self._anchor(t_s, restart=True)
         if elapsed == 0.0:
             self.counts.repeated += 1
