@@ -12,6 +12,7 @@ import pytest
 from gpsguard.cli import main
 from gpsguard_tools import hdd
 from gpsguard_tools.calibrate import MIN_MARGIN, loso_margin
+from gpsguard_tools.receiver_timing import resampled
 from gpsguard_tools.synth import synthesize_drive
 
 
@@ -50,3 +51,23 @@ def test_calibration_works_on_short_drives_at_other_rates(tmp_path: Path, capsys
     for key in ("displacement_threshold_m", "speed_threshold_mps", "mu0_m", "sigma0_m"):
         assert np.isfinite(section[key]) and section[key] > 0
     assert section["n0"] == section["epochs_used"]
+
+
+def test_calibration_on_a_loggers_jittered_1_hz_fixes_says_how_many_it_compared(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Fix times that are a logger's receive times (±50 ms) land on no 0.1 s epoch; each is
+    placed on its nearest one (core.placement), so calibration compares nearly every fix
+    (it used to end in "calibration needs at least two compared epochs")."""
+    for seed in (41, 42):
+        drive = resampled(synthesize_drive(seed, 3.0), 1.0, 0.05, np.random.default_rng(seed))
+        hdd.write_drive(drive, tmp_path / "drives" / f"s{seed}")
+    out = tmp_path / "cal.json"
+    assert main(["calibrate", str(tmp_path / "drives"), "--out", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    for seed in (41, 42):
+        line = next(x for x in printed.splitlines() if x.startswith(f"s{seed}: "))
+        read, compared = int(line.split()[1]), int(line.split()[-2])
+        assert line == (f"s{seed}: {read} fixes read, {read} placed on epochs (dropped: none),"
+                        f" {compared} compared")
+        assert compared >= read - 3  # the anchor, the first fix judged against it, the end
+    assert json.loads(out.read_text())["predictors"]["mlp"]["epochs_used"] >= 2 * (180 - 3)

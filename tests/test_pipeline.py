@@ -82,7 +82,13 @@ def test_short_end_to_end_evaluate_writes_the_report(tmp_path: Path) -> None:
     assert small_bias["offset_sensitivity"]["mean"] > 0.95
     assert report["detectors"]["gpsguard-epoch"]["small-bias"]["offset_sensitivity"]["mean"] < 0.5
     assert report["clean"]["gpsguard"]["false_alarms"] == 0
+    # and on how much: every 100 Hz fix read, one per 0.1 s epoch placed, nearly all judged
+    (fixes,) = report["fixes"].values()
+    assert fixes["placed"] + fixes["dropped"]["decimated"] == fixes["read"]
+    assert fixes["judged"] >= 0.99 * fixes["placed"]
     assert (out / "report.md").read_text().startswith("# Evaluation")
+    assert f"Fixes judged (gpsguard row): {fixes['judged']:,} of {fixes['read']:,}" in (
+        out / "report.md").read_text()
     assert (out / "roc.png").stat().st_size > 10_000
 
 

@@ -24,7 +24,7 @@ from gpsguard.core.epoch import EpochMonitor, replayed, run_epoch
 from gpsguard.core.geo import LocalFrame
 from gpsguard.core.monitor import GpsFix, Verdict
 from gpsguard.core.motion import EpochMotion, FrontEndConfig, MotionFrontEnd
-from gpsguard.core.placement import Drop, EpochMover, EpochPlacer, PlacementCounts
+from gpsguard.core.placement import AS_IS_S, Drop, EpochMover, EpochPlacer, PlacementCounts
 from gpsguard.core.predictor import Predictor
 from gpsguard.errors import BadInputError
 from gpsguard_tools.drive import Drive
@@ -79,9 +79,10 @@ def prepare_drive(drive: Drive, front_end: FrontEndConfig | None = None) -> Prep
     frame = LocalFrame(float(drive.lat_deg[0]), float(drive.lon_deg[0]))
     east, north = frame.to_east_north(drive.lat_deg[kept], drive.lon_deg[kept])
     t0 = float(drive.gps_t_s[0])
-    end = min(drive.speed_t_s[-1], drive.yaw_t_s[-1])
-    # up to the last fix's epoch, which may end after the fix itself (a fix early for it)
-    n_epochs = min(int(np.floor((end - t0) / EPOCH_S + 1e-9)), int(fix_epoch.max()))
+    end = min(drive.speed_t_s[-1], drive.yaw_t_s[-1], gps_t[-1])
+    n_epochs = int(np.floor((end - t0) / EPOCH_S + 1e-9))
+    if fix_offset[-1] < -AS_IS_S and drive.speed_t_s[-1] > gps_t[-1] < drive.yaw_t_s[-1]:
+        n_epochs = max(n_epochs, int(fix_epoch.max()))  # a last fix early for its epoch
     if n_epochs < 1 or gps_t.size < 2:
         raise BadInputError(f"{drive.name}: the GPS and the sensors share no 0.1 s epoch "
                             f"(GPS from {t0:.3f} s, sensors end at {end:.3f} s)")
