@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from datetime import UTC, datetime
 
 import numpy as np
@@ -11,6 +12,9 @@ from gpsguard.artifacts import bundled_path, gpsguard_monitor, load_model
 from gpsguard.core.geo import LocalFrame
 from gpsguard.nmea import GpsEpoch
 from gpsguard.runtime.pipeline import LivePipeline
+from gpsguard_tools.prepare import epoch_fixes, predict_bodies, prepare_drive, run_monitor
+from gpsguard_tools.receiver_timing import live_judged, resampled
+from gpsguard_tools.synth import synthesize_drive
 
 
 def pipeline() -> LivePipeline:
@@ -123,3 +127,23 @@ def test_a_single_fix_is_placed_exactly_as_the_array_path_places_it() -> None:
         east, north = frame.to_east_north(lat, lon)
         for i in range(lat.size):
             assert frame.point_to_east_north(float(lat[i]), float(lon[i])) == (east[i], north[i])
+
+
+def test_a_jittered_1_hz_receiver_is_judged_on_the_epochs_evaluate_judges() -> None:
+    """The daemon places each fix by the rule ``evaluate`` uses (core.placement): the same
+    epochs judged, the CAN windows ending at the fix's epoch, not at its stamp."""
+    drive = resampled(synthesize_drive(4, 3.0), 1.0, 0.05, np.random.default_rng(4))
+    # (the daemon holds the CAN signals' last values a little past their end, evaluate not)
+    drive = replace(drive, **{name: getattr(drive, name)[:-1]
+                              for name in ("gps_t_s", "lat_deg", "lon_deg")})
+    model = load_model(bundled_path("model.npz"))
+    prepared = prepare_drive(drive)
+    offline = run_monitor(gpsguard_monitor(bundled_path("calibration.json"), model), prepared,
+                          predict_bodies(prepared, model),
+                          epoch_fixes(prepared, prepared.gps_east_m, prepared.gps_north_m))
+    offline_t = prepared.epoch_t_s[offline.decided] - drive.gps_t_s[0]
+    assert offline_t.size >= 0.98 * drive.gps_t_s.size
+
+    live, live_t = live_judged(drive, "hdd-like")
+    assert live.judged_fixes == len(live_t) == offline_t.size
+    np.testing.assert_allclose(live_t, offline_t, atol=1e-6)

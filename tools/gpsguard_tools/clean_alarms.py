@@ -178,13 +178,16 @@ class AlarmListing:
 
 def list_alarms(monitor: EpochMonitor, prepared: PreparedDrive,
                 bodies: list[NDArray[np.float64] | None],
-                fixes: list[GpsFix | None]) -> list[CleanAlarm]:
-    """Run ``monitor`` over the clean drive ``prepared`` (``monitor_verdicts``); its alarms."""
+                fixes: list[GpsFix | None]) -> tuple[list[CleanAlarm], int]:
+    """Run ``monitor`` over the clean drive ``prepared`` (``monitor_verdicts``); its alarms
+    and how many fixes it judged."""
     listing = AlarmListing(prepared.name, prepared.t0_s, monitor)
+    judged = 0
     for _, _, verdict in monitor_verdicts(monitor, prepared, bodies, fixes):
         listing.add(verdict)
+        judged += 1
     return listing.close(float(prepared.epoch_t_s[-1]) if prepared.epoch_t_s.size
-                         else prepared.t0_s)
+                         else prepared.t0_s), judged
 
 
 def alarm_time(alarms: Sequence[CleanAlarm], hours: float) -> dict[str, float | None]:

@@ -42,8 +42,10 @@ from gpsguard_tools.clean_alarms import CleanAlarm, list_alarms
 from gpsguard_tools.metrics import run_metrics
 from gpsguard_tools.prepare import (
     EpochMonitor,
+    FixCounts,
     PreparedDrive,
     epoch_fixes,
+    fix_counts,
     predict_bodies,
     prepare_drive,
     run_monitor,
@@ -83,6 +85,8 @@ class TaskResult:
     clean_alarms: dict[str, list[CleanAlarm]]
     clean_hours: float
     epochs: int
+    fixes: list[FixCounts] = field(default_factory=list)
+    """The clean run's: the session's fixes, and how many the gpsguard row judged."""
 
 
 class Rows:
@@ -174,8 +178,10 @@ def run_task(setup: EvalSetup, session_index: int, path: str, attack: str) -> Ta
     result = TaskResult([], {}, {}, 0.0, 0)
     if attack == CLEAN:
         for row, (key, factory) in factories.items():
-            result.clean_alarms[row] = list_alarms(factory(), prepared, bodies[key], clean)
+            result.clean_alarms[row], judged = list_alarms(factory(), prepared, bodies[key], clean)
             result.epochs += len(clean)
+            if row == ROWS[0]:
+                result.fixes.append(fix_counts(prepared, judged))
         result.clean_hours = float(prepared.epoch_t_s[-1] - prepared.t0_s) / 3600.0
         return result
     track = attack_track(prepared)

@@ -130,7 +130,7 @@ def report_markdown(report: dict[str, Any]) -> str:
             mean = report["detectors"][row].get(attack, {}).get("accuracy", {}).get("mean")
             cells.append("n/a" if mean is None else f"{100 * mean:.2f}")
         lines.append(f"| {attack} | {paper:.2f} | " + " | ".join(cells) + " |")
-    lines += _clean_lines(report["clean"])
+    lines += _clean_lines(report["clean"], report.get("fixes"))
     t = report["timing"]
     lines += ["", f"Wall time {t['evaluate_seconds']:.1f} s for {t['epochs']:,} epoch updates "
               f"({t['epochs_per_second_per_core']:,.0f} epochs/s per core) on "
@@ -140,13 +140,19 @@ def report_markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _clean_lines(clean: dict[str, dict[str, Any]]) -> list[str]:
-    lines = ["", "## Clean drives", "",
-             "Every alarm on a clean drive is false. Beside the count: the time under alarm "
-             "(s, and % of the clean driving) and the longest alarm; an alarm still raised "
-             "at a drive's end counts up to that end.", "",
-             "| detector | false alarms | per hour | under alarm | longest alarm |",
-             "|---|---|---|---|---|"]
+def _clean_lines(clean: dict[str, dict[str, Any]],
+                 fixes: dict[str, dict[str, Any]] | None) -> list[str]:
+    lines = ["", "## Clean drives", ""]
+    if fixes:
+        decimated = sum(f["dropped"].get("decimated", 0) for f in fixes.values())
+        lines += [f"Fixes judged (gpsguard row): {sum(f['judged'] for f in fixes.values()):,}"
+                  f" of {sum(f['read'] for f in fixes.values()):,} read ({decimated:,} of them"
+                  " decimated to one per 0.1 s epoch).", ""]
+    lines += ["Every alarm on a clean drive is false. Beside the count: the time under alarm "
+              "(s, and % of the clean driving) and the longest alarm; an alarm still raised "
+              "at a drive's end counts up to that end.", "",
+              "| detector | false alarms | per hour | under alarm | longest alarm |",
+              "|---|---|---|---|---|"]
     for row, c in clean.items():
         per_hour, fraction = c["false_alarms_per_hour"], c["alarm_fraction"]
         lines.append(f"| {row} | {c['false_alarms']} in {c['hours']:.2f} h | "
