@@ -371,6 +371,7 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: Iterabl
              "replay_gaps": stats.gaps,
              "gps_source": daemon.gps.stats,
              "nmea_epochs": daemon.nmea.stats.epochs,
+             "judged_fixes": daemon.pipeline.judged_fixes,
              "nmea_bad": dict(daemon.nmea.stats.bad_by_kind),
              "nmea_garbage_bytes": daemon.nmea.stats.garbage_bytes}
     return ScenarioResult(outcomes, false_alarms, capture, start_s, facts)
