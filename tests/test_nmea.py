@@ -21,7 +21,7 @@ from gpsguard import cli
 from gpsguard.commands import gps_check
 from gpsguard.errors import EX_DATAERR, EX_NOINPUT, EX_UNAVAILABLE
 from gpsguard.nmea import BAD_KINDS, KNOT_MPS, GpsEpoch, NmeaConfig, NmeaReader
-from gpsguard_tools.nmea_writer import format_gga, format_rmc, format_vtg, with_checksum
+from gpsguard_tools.nmea_writer import format_gga, format_gst, format_rmc, format_vtg, with_checksum
 
 DATA = Path(__file__).parent / "data" / "nmea"
 FIXTURES = ("ublox_10hz.nmea", "sirf_1hz.nmea", "dirty.nmea")
@@ -290,6 +290,26 @@ def test_cold_start_sentences_without_time_emit_no_epoch() -> None:
 def _single_epoch(*sentences: str) -> GpsEpoch:
     (epoch,) = _feed_all(NmeaReader(), "".join(sentences).encode())
     return epoch
+
+
+def test_gst_gives_the_fix_the_receivers_own_sigma_of_latitude_and_longitude() -> None:
+    epoch = _single_epoch(format_gga(START, LAT, LON, quality=4),
+                          format_gst(START, 0.021, 0.017, 0.05))
+    assert (epoch.fix_quality, epoch.lat_sigma_m, epoch.lon_sigma_m) == (4, 0.021, 0.017)
+    assert epoch.sentence_types == ("GGA", "GST")
+    assert _single_epoch(format_gga(START, LAT, LON)).lat_sigma_m is None
+
+
+@pytest.mark.parametrize("body, kind", [
+    ("GPGST,120000.00,0.02,0.02,0.01,0.0,-0.02,0.01,0.05", "out_of_range"),
+    ("GPGST,120000.00,0.02,0.02,0.01,0.0,abc,0.01,0.05", "parse_error"),
+    ("GPGST,120000.00,0.02,0.02,0.01,0.0,0.02", "parse_error"),
+])
+def test_a_bad_gst_is_counted_and_the_fix_keeps_no_sigma(body: str, kind: str) -> None:
+    reader = NmeaReader()
+    (epoch,) = _feed_all(reader, (format_gga(START, LAT, LON) + with_checksum(body)).encode())
+    assert reader.stats.bad_by_kind[kind] == 1
+    assert epoch.valid and epoch.lat_sigma_m is None
 
 
 def test_a_receiver_without_a_fix_gives_invalid_epochs() -> None:

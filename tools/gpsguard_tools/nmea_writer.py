@@ -1,4 +1,4 @@
-"""Writing NMEA 0183 sentences (GGA, RMC, VTG) with their checksums: what the replay bench,
+"""Writing NMEA 0183 sentences (GGA, RMC, VTG, GST) with their checksums: what the replay bench,
 the demo and the test fixtures send as a receiver would. Not part of the daemon, which only
 reads NMEA (``gpsguard.nmea``)."""
 
@@ -65,14 +65,17 @@ def _knots(speed_mps: float | None) -> float | None:
 
 def format_gga(utc: datetime, lat_deg: float | None, lon_deg: float | None, *, fix_valid: bool = True,
                satellites: int = 12, hdop: float | None = 0.8, altitude_m: float | None = 0.0,
-               talker: str = "GP", minute_decimals: int = 6) -> str:
-    """A GGA sentence with CRLF; quality 1 if ``fix_valid`` else 0; altitude in metres."""
+               talker: str = "GP", minute_decimals: int = 6, quality: int = 1) -> str:
+    """A GGA sentence with CRLF; fix quality ``quality`` (1 GPS, 2 DGPS, 4 RTK fixed, 5 RTK
+    float) if ``fix_valid`` else 0; altitude in metres."""
     _check_talker(talker)
     if not 0 <= satellites <= 99:
         raise ValueError(f"satellites must be 0-99, got {satellites}")
+    if not 1 <= quality <= 5:
+        raise ValueError(f"fix quality must be 1-5, got {quality}")
     utc = _utc_centiseconds(utc)
     body = (f"{talker}GGA,{_hhmmss(utc)},{_ddmm(lat_deg, 2, 'NS', minute_decimals)},"
-            f"{_ddmm(lon_deg, 3, 'EW', minute_decimals)},{1 if fix_valid else 0},{satellites:02d},"
+            f"{_ddmm(lon_deg, 3, 'EW', minute_decimals)},{quality if fix_valid else 0},{satellites:02d},"
             f"{_optional(hdop, '.2f')},{_optional(altitude_m, '.1f')},M,0.0,M,,")
     return with_checksum(body)
 
@@ -98,4 +101,20 @@ def format_vtg(speed_mps: float | None, course_deg: float | None, *, fix_valid: 
     kmh = None if speed_mps is None else speed_mps * 3.6
     body = (f"{talker}VTG,{_optional(course_deg, '.2f')},T,,M,{_optional(knots, '.3f')},N,"
             f"{_optional(kmh, '.3f')},K,{'A' if fix_valid else 'N'}")
+    return with_checksum(body)
+
+
+def format_gst(utc: datetime, lat_sigma_m: float, lon_sigma_m: float, alt_sigma_m: float, *,
+               talker: str = "GP") -> str:
+    """A GST sentence with CRLF: the receiver's σ of latitude, longitude and altitude (m);
+    the error ellipse is given as the two axes' σ (no orientation)."""
+    _check_talker(talker)
+    sigmas = (lat_sigma_m, lon_sigma_m, alt_sigma_m)
+    if not all(math.isfinite(s) and s >= 0.0 for s in sigmas):
+        raise ValueError(f"GST sigmas must be finite and >= 0, got {sigmas}")
+    utc = _utc_centiseconds(utc)
+    major, minor = max(lat_sigma_m, lon_sigma_m), min(lat_sigma_m, lon_sigma_m)
+    rms = math.hypot(lat_sigma_m, lon_sigma_m)
+    body = (f"{talker}GST,{_hhmmss(utc)},{rms:.3f},{major:.3f},{minor:.3f},0.0,"
+            f"{lat_sigma_m:.3f},{lon_sigma_m:.3f},{alt_sigma_m:.3f}")
     return with_checksum(body)

@@ -52,7 +52,7 @@ class NmeaConfig:
 
 @dataclass(frozen=True)
 class GpsEpoch:
-    """One receiver fix, merged from the GGA/RMC/VTG/GNS sentences sharing its UTC time."""
+    """One receiver fix, merged from the GGA/RMC/VTG/GNS/GST sentences sharing its UTC time."""
 
     utc_time_s: float
     """UTC seconds of day (hhmmss.ss of the sentences)."""
@@ -76,6 +76,10 @@ class GpsEpoch:
     """The epoch's sentences as received (no line ending), for a fault log's freeze frame."""
     altitude_m: float | None = None
     gns_mode: str | None = None
+    lat_sigma_m: float | None = None
+    """The receiver's own σ of its latitude error (m, GST); None without GST."""
+    lon_sigma_m: float | None = None
+    """The receiver's own σ of its longitude error (m, GST); None without GST."""
 
     @property
     def has_position(self) -> bool:
@@ -174,6 +178,8 @@ def _merge(pending: _Pending, utc_time_s: float) -> GpsEpoch:
         raw_lines=tuple(p.raw for p in parts),
         altitude_m=_pick(parts, ("GGA", "GNS"), lambda p: p.altitude_m),
         gns_mode=_pick(parts, ("GNS",), lambda p: p.gns_mode),
+        lat_sigma_m=_pick(parts, ("GST",), lambda p: p.lat_sigma_m) if valid else None,
+        lon_sigma_m=_pick(parts, ("GST",), lambda p: p.lon_sigma_m) if valid else None,
     )
 
 

@@ -1,6 +1,6 @@
 """NMEA sentences: one sentence's text checked and parsed into what it says (a ``Part``).
 
-Checksums and sentence types are pynmea2's; the fields of GGA, RMC, VTG and GNS are read
+Checksums and sentence types are pynmea2's; the fields of GGA, RMC, VTG, GNS and GST are read
 here, strictly: a value that does not parse or is out of range makes the sentence bad, of
 one of ``BAD_KINDS``. Pure: text in, a ``Part`` or ``BadSentence`` out.
 """
@@ -16,14 +16,16 @@ import pynmea2
 
 KNOT_MPS = 1852.0 / 3600.0
 """One knot in m/s."""
-USED_TYPES = frozenset({"GGA", "RMC", "VTG", "GNS"})
+USED_TYPES = frozenset({"GGA", "RMC", "VTG", "GNS", "GST"})
 """Sentence types an epoch is built from; every other type is only counted."""
 TALKERS = frozenset({"GP", "GN", "GL", "GA", "BD", "GB", "QZ"})
-"""GNSS talkers whose GGA/RMC/VTG/GNS are used."""
+"""GNSS talkers whose GGA/RMC/VTG/GNS/GST are used."""
 BAD_KINDS = ("checksum_error", "no_checksum", "truncated", "parse_error", "unknown_type",
              "out_of_range", "overlong")
 """Every kind of bad sentence, as the keys of ``NmeaStats.bad_by_kind``."""
 MAX_SPEED_MPS = 200.0
+MAX_SIGMA_M = 100_000.0
+"""Largest GST standard deviation taken (m); more is out of range."""
 
 _USABLE_MODES = frozenset("ADPRF")
 """Mode indicators of a usable fix (autonomous, differential, precise, RTK, float RTK).
@@ -66,6 +68,10 @@ class Part:
     fix_quality: int | None = None
     utc_date: date | None = None
     gns_mode: str | None = None
+    lat_sigma_m: float | None = None
+    """GST: the receiver's own σ of latitude error (m)."""
+    lon_sigma_m: float | None = None
+    """GST: the receiver's own σ of longitude error (m)."""
 
 
 def _number(text: str, lo: float, hi: float) -> float | None:
@@ -199,8 +205,19 @@ def _decode_gns(data: list[str], raw: str) -> Part:
                  altitude_m=_number(f[8], -10_000.0, 100_000.0))
 
 
+def _decode_gst(data: list[str], raw: str) -> Part:
+    """GST: time, RMS, σ of the error ellipse's axes, its orientation, σ lat, σ lon, σ alt."""
+    f = _fields(data, 8, 8)
+    for text in (f[1], f[2], f[3], f[7]):
+        _number(text, 0.0, MAX_SIGMA_M)
+    _number(f[4], 0.0, 360.0)
+    return Part("GST", raw, _time_of_day(f[0]), lat_sigma_m=_number(f[5], 0.0, MAX_SIGMA_M),
+                lon_sigma_m=_number(f[6], 0.0, MAX_SIGMA_M))
+
+
 _DECODERS: dict[str, Callable[[list[str], str], Part]] = {
     "GGA": _decode_gga, "RMC": _decode_rmc, "VTG": _decode_vtg, "GNS": _decode_gns,
+    "GST": _decode_gst,
 }
 
 
