@@ -1,0 +1,155 @@
+"""``detector.profile = "auto"``: the profile the receiver's own NMEA points to
+(``gpsguard.receiver_profile``), on synthetic drives of each profile written as NMEA and on
+the real receivers of the gpsd corpus."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gpsguard.nmea import GpsEpoch, NmeaReader
+from gpsguard.receiver_profile import (
+    DECIDE_WITHIN_S,
+    NOISE_DIFFERENCES,
+    ProfileChooser,
+    choose_profile,
+)
+from gpsguard_tools.drive import Drive
+from gpsguard_tools.nmea_writer import format_gga, format_gst, format_rmc
+from gpsguard_tools.synth import synthesize_drive
+
+GPSD = Path(__file__).parent / "data" / "gpsd"
+SEEDS = (4101, 4102, 4103)
+"""Drives the tests write; not the seeds the figures in docs/receivers.md were measured on."""
+
+Extra = Callable[[datetime], str]
+
+
+def drive_nmea(drive: Drive, rate_hz: float, quality: int = 1, minute_decimals: int = 6,
+               extra: Extra | None = None, seconds: float = 40.0) -> bytes:
+    """The drive's first ``seconds`` of fixes at ``rate_hz`` as GGA + RMC (+ ``extra``)."""
+    t = drive.gps_t_s
+    phase = (t - t[0]) * rate_hz
+    keep = np.flatnonzero((np.abs(phase - np.round(phase)) < 1e-3) & (t - t[0] <= seconds))
+    lines = []
+    for i in keep:
+        utc = datetime.fromtimestamp(float(t[i]), tz=UTC)
+        lat, lon = float(drive.lat_deg[i]), float(drive.lon_deg[i])
+        lines.append(format_gga(utc, lat, lon, quality=quality, minute_decimals=minute_decimals)
+                     + format_rmc(utc, lat, lon, 10.0, 0.0, minute_decimals=minute_decimals)
+                     + (extra(utc) if extra is not None else ""))
+    return "".join(lines).encode()
+
+
+def epochs_of(data: bytes) -> list[GpsEpoch]:
+    reader = NmeaReader()
+    return reader.feed(data, 0.0) + reader.flush(float("inf"))
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_an_rtk_logger_is_told_by_its_white_centimetre_noise(seed: int) -> None:
+    choice = choose_profile(epochs_of(drive_nmea(synthesize_drive(seed, 1.0, "hdd-like"), 10.0)))
+    assert (choice.profile, choice.rule) == ("hdd-like", "noise"), choice
+    assert choice.fixes <= NOISE_DIFFERENCES + 3  # seconds, not minutes
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_a_consumer_receiver_is_told_by_its_metre_level_noise(seed: int) -> None:
+    choice = choose_profile(epochs_of(drive_nmea(synthesize_drive(seed, 1.0, "consumer"), 10.0)))
+    assert (choice.profile, choice.rule) == ("consumer", "noise"), choice
+
+
+def test_a_receiver_reporting_an_rtk_fix_is_hdd_like_from_its_first_fix() -> None:
+    drive = synthesize_drive(SEEDS[0], 1.0, "hdd-like")
+    for quality in (4, 5):
+        choice = choose_profile(epochs_of(drive_nmea(drive, 10.0, quality=quality)))
+        assert (choice.profile, choice.rule, choice.fixes) == ("hdd-like", "rtk-quality", 1)
+
+
+def test_the_receivers_own_sigma_decides_before_the_noise_of_its_positions() -> None:
+    drive = synthesize_drive(SEEDS[0], 1.0, "hdd-like")
+    fine = choose_profile(epochs_of(drive_nmea(drive, 10.0,
+                                               extra=lambda u: format_gst(u, 0.02, 0.015, 0.04))))
+    assert (fine.profile, fine.rule) == ("hdd-like", "gst"), fine
+    # a receiver that says it is good to 2 m is judged as one, however smooth it looks
+    coarse = choose_profile(epochs_of(drive_nmea(drive, 10.0,
+                                                 extra=lambda u: format_gst(u, 2.0, 1.5, 4.0))))
+    assert (coarse.profile, coarse.rule) == ("consumer", "gst"), coarse
+    assert "2.000 m" in coarse.reason
+
+
+@pytest.mark.parametrize("rate_hz", [1.0, 2.0])
+def test_a_receiver_slower_than_five_hz_is_not_taken_for_rtk(rate_hz: float) -> None:
+    drive = synthesize_drive(SEEDS[1], 1.0, "hdd-like")
+    choice = choose_profile(epochs_of(drive_nmea(drive, rate_hz)))
+    assert (choice.profile, choice.rule) == ("consumer", "rate"), choice
+    assert f"{rate_hz:g} Hz" in choice.reason
+
+
+def test_positions_on_a_coarse_grid_cannot_show_rtk_grade_noise() -> None:
+    # 4 decimals of a minute: steps of 0.19 m north, which hide centimetres of noise
+    drive = synthesize_drive(SEEDS[2], 1.0, "hdd-like")
+    choice = choose_profile(epochs_of(drive_nmea(drive, 10.0, minute_decimals=4)))
+    fine = choose_profile(epochs_of(drive_nmea(drive, 10.0, minute_decimals=6)))
+    assert fine.profile == "hdd-like"
+    assert (choice.profile, choice.rule) == ("consumer", "noise"), choice
+    assert "steps of" in choice.reason
+
+
+def test_a_smoothed_track_is_not_taken_for_rtk_noise() -> None:
+    """A consumer receiver's filter makes its positions smooth: small third differences, but
+    correlated ones, not white noise."""
+    drive = synthesize_drive(SEEDS[0], 1.0, "consumer")
+    kernel = np.ones(9) / 9.0
+    smooth = Drive(drive.name, drive.speed_t_s, drive.speed_kmh, drive.yaw_t_s,
+                   drive.yaw_rate_dps_cw, drive.gps_t_s[4:-4],
+                   np.convolve(drive.lat_deg, kernel, "valid"),
+                   np.convolve(drive.lon_deg, kernel, "valid"))
+    choice = choose_profile(epochs_of(drive_nmea(smooth, 10.0)))
+    assert (choice.profile, choice.rule) == ("consumer", "noise"), choice
+    assert "smoothed" in choice.reason
+
+
+def test_without_evidence_it_falls_back_to_consumer_within_its_bound() -> None:
+    """Fixes that are never evenly spaced (a logger polling at 0.1 and 0.2 s in turn) give no
+    noise estimate: after DECIDE_WITHIN_S seconds of them, consumer."""
+    start = datetime(2026, 12, 21, 12, tzinfo=UTC).timestamp()
+    times = start + np.cumsum(np.tile([0.1, 0.2], 150))
+    lines = "".join(format_gga(datetime.fromtimestamp(float(t), tz=UTC), 48.1, 11.5)
+                    for t in times)
+    chooser = ProfileChooser()
+    choice = next(c for e in epochs_of(lines.encode()) if (c := chooser.observe(e)) is not None)
+    assert (choice.profile, choice.rule) == ("consumer", "nothing"), choice
+    assert DECIDE_WITHIN_S <= (choice.fixes - 1) * 0.15 <= DECIDE_WITHIN_S + 0.2
+
+
+def test_the_choice_is_kept_for_the_run() -> None:
+    drive = synthesize_drive(SEEDS[0], 1.0, "consumer")
+    chooser = ProfileChooser()
+    first = [c for e in epochs_of(drive_nmea(drive, 10.0)) if (c := chooser.observe(e))][0]
+    later = epochs_of(drive_nmea(synthesize_drive(SEEDS[0], 1.0, "hdd-like"), 10.0, quality=4))
+    assert all(chooser.observe(e) is first for e in later)
+    assert chooser.finish() is first
+
+
+def test_epochs_without_a_fix_are_counted_but_are_no_evidence() -> None:
+    start = datetime(2026, 12, 21, 12, tzinfo=UTC)
+    no_fix = "".join(format_gga(start.replace(second=k), None, None, fix_valid=False)
+                     for k in range(20))
+    chooser = ProfileChooser()
+    assert all(chooser.observe(e) is None for e in epochs_of(no_fix.encode()))
+    assert (chooser.epochs, chooser.fixes) == (20, 0)
+    ended = chooser.finish()
+    assert (ended.profile, ended.rule) == ("consumer", "nothing")
+    assert "undecided after 0 valid fixes" in ended.reason
+
+
+@pytest.mark.parametrize("name", ["bundg_zeus_9.nmea", "tn204.nmea"])
+def test_the_gpsd_corpus_receivers_are_consumer_grade(name: str) -> None:
+    """Real receivers (a chartplotter, a SiRF-II puck) at 1 Hz with GGA quality 1."""
+    choice = choose_profile(epochs_of((GPSD / name).read_bytes()))
+    assert (choice.profile, choice.rule) == ("consumer", "rate"), choice
