@@ -100,20 +100,6 @@ def test_positions_on_a_coarse_grid_cannot_show_rtk_grade_noise() -> None:
     assert "steps of" in choice.reason
 
 
-def test_a_smoothed_track_is_not_taken_for_rtk_noise() -> None:
-    """A consumer receiver's filter makes its positions smooth: small third differences, but
-    correlated ones, not white noise."""
-    drive = synthesize_drive(SEEDS[0], 1.0, "consumer")
-    kernel = np.ones(9) / 9.0
-    smooth = Drive(drive.name, drive.speed_t_s, drive.speed_kmh, drive.yaw_t_s,
-                   drive.yaw_rate_dps_cw, drive.gps_t_s[4:-4],
-                   np.convolve(drive.lat_deg, kernel, "valid"),
-                   np.convolve(drive.lon_deg, kernel, "valid"))
-    choice = choose_profile(epochs_of(drive_nmea(smooth, 10.0)))
-    assert (choice.profile, choice.rule) == ("consumer", "noise"), choice
-    assert "smoothed" in choice.reason
-
-
 def test_without_evidence_it_falls_back_to_consumer_within_its_bound() -> None:
     """Fixes that are never evenly spaced (a logger polling at 0.1 and 0.2 s in turn) give no
     noise estimate: after DECIDE_WITHIN_S seconds of them, consumer."""

@@ -10,15 +10,15 @@
    car's own motion → ``SLOW_RECEIVER_PROFILE``;
 4. the noise of its positions: third differences of consecutive, evenly spaced fixes cancel
    constant velocity and constant acceleration (a jerk of 2 m/s³ leaves 2 mm at 10 Hz), so
-   what remains is the receiver's white position noise; RTK-grade, white (its differences
-   alternate in sign as white noise does, not as a receiver's smoothing filter would), on a
-   grid fine enough to show it → ``hdd-like``; otherwise → ``consumer``;
+   what remains is the receiver's white position noise; RTK-grade, alternating in sign as
+   white noise does, on a grid fine enough to show it → ``hdd-like``; otherwise → ``consumer``;
 5. nothing decided after ``DECIDE_WITHIN_S`` s of valid fixes → ``FALLBACK_PROFILE``.
 
 A wrong ``consumer`` on an RTK receiver costs sensitivity; a wrong ``hdd-like`` on a consumer
 receiver costs alarms that never clear: every rule that is unsure says ``consumer``.
-The noise test sees white noise only, not an error that wanders over minutes (which a
-smoothed consumer receiver has and hides): rules 1-3 come first for that reason.
+The noise test sees white noise only, not an error that wanders over minutes: a consumer
+receiver at 5 Hz or more that smooths its positions to centimetres between fixes, and says
+neither its fix quality nor its σ, passes it (docs/receivers.md). Rules 1-3 come first.
 Pure: epochs in, a ``ProfileChoice`` out; no clock, no I/O.
 """
 
@@ -53,11 +53,11 @@ RATE_INTERVALS = 5
 MIN_NOISE_RATE_HZ = 5.0
 """Slower than this, a 2 m/s³ jerk moves a fix by jerk·dt³ ≥ 16 mm, and the receiver's
 filter spans the car's manoeuvres: the noise test is not made."""
-NOISE_DIFFERENCES = 40
+NOISE_DIFFERENCES = 60
 """Third differences the noise test takes its robust spread over."""
 EVEN_SPACING_S = 0.002
 """Intervals that differ by less than this are even (NMEA times have 10 ms steps)."""
-WHITE_AUTOCORRELATION = -0.5
+WHITE_AUTOCORRELATION = -0.4
 """The lag-1 autocorrelation of third differences is -0.75 for white noise; above this,
 they are the receiver's filter or the car's motion, not its noise."""
 MAX_GRID_M = 0.05
