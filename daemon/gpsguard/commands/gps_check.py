@@ -1,7 +1,8 @@
 """gpsguard gps-check: read an NMEA capture, a serial GPS or gpsd and report what the reader makes of it.
 
 The field engineer's check at installation: does the receiver talk, at which rate, with a
-fix, and how much of what it sends is bad. It runs the daemon's own ``NmeaReader`` on the
+fix, how much of what it sends is bad, and which profile ``detector.profile = "auto"`` would
+pick for it (and why). It runs the daemon's own ``NmeaReader`` on the
 daemon's own links (``SerialLink``, ``GpsdLink``), so it reads every source ``gps.port`` and
 ``gps.source`` can name: a serial device (or a pyserial URL such as ``socket://``),
 ``gpsd://HOST:PORT``, and, for a capture, a file.
@@ -23,6 +24,7 @@ from gpsguard.commands.argtypes import fraction, positive_float, positive_int
 from gpsguard.errors import BadInputError, NoInputError, UnavailableError
 from gpsguard.nmea import SECONDS_PER_DAY, GpsEpoch, NmeaReader
 from gpsguard.quantization import PositionSteps, position_steps
+from gpsguard.receiver_profile import choose_profile
 
 CHUNK_BYTES = 4096
 FILE_CHUNK_STEP_S = 0.001
@@ -135,6 +137,7 @@ def summarize(reader: NmeaReader, epochs: list[GpsEpoch]) -> dict[str, Any]:
         "untimed_epochs": stats.untimed_epochs,
         "epoch_sentence_types": sorted(learnt) if learnt is not None else None,
         "position_steps": steps.as_dict() if steps.text() is not None else None,
+        "auto_profile": choose_profile(epochs).as_dict(),
     }
 
 
@@ -172,6 +175,9 @@ def _print_text(source: str, summary: dict[str, Any], epochs: list[GpsEpoch], re
     steps = summary["position_steps"]
     if steps is not None:
         print(steps["text"])
+    auto = summary["auto_profile"]
+    print(f"auto profile: {auto['profile']} ({auto['rule']}: {auto['reason']}; decided after "
+          f"{auto['fixes']} valid fixes)")
     gaps = summary["gap_list"]
     print(f"gaps: {len(gaps)}" + ("" if rate is None else f" (intervals > {GAP_FACTOR / rate:.2f} s)"))
     for gap in gaps[:MAX_GAPS_SHOWN]:
