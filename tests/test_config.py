@@ -87,8 +87,11 @@ def test_example_config_loads_with_the_documented_production_values() -> None:
     assert (config.can.interface, config.can.channel) == ("socketcan", "can0")
     assert config.can.dbc == bundled_path("gpsguard.dbc")
     assert config.gps.port == "/dev/ttyACM0"
-    assert config.detector.model == bundled_path("model.npz")
-    assert config.detector.calibration == bundled_path("calibration.json")
+    # the receiver chooses the profile; both bundled profiles are loaded for it
+    assert config.detector.profile == "auto"
+    assert set(config.loaded.detectors) == {"hdd-like", "consumer"}
+    assert config.loaded.detectors["hdd-like"].model_path == bundled_path("model.npz")
+    assert config.loaded.detectors["hdd-like"].calibration_path == bundled_path("calibration.json")
     assert config.log.dir == Path("/var/log/gpsguard")
     assert config.state.dir == Path("/var/lib/gpsguard")
     assert config.output.alert_id == 0x5A0 and config.output.status_id == 0x5A1

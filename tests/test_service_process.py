@@ -190,7 +190,8 @@ def test_a_restart_keeps_what_the_adaptive_detector_learnt(tmp_path: Path, pty_p
     from gpsguard.runtime.state import AdaptiveState, StateStore
 
     sock, sock_path = notify_socket
-    config = write_config(tmp_path, pty_path)
+    # a configured profile: its state is restored at start (auto: once it is chosen)
+    config = write_config(tmp_path, pty_path, '\n[detector]\nprofile = "hdd-like"\n')
     identity = {"model_identity": load_model(bundled_path("model.npz")).identity,
                 "calibration_sha256": file_identity(bundled_path("calibration.json"))["sha256"],
                 "mode": "gpsguard"}

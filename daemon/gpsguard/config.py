@@ -10,7 +10,9 @@ is ``config_table.Table``.
 
 Relative paths are taken from the config file's folder; ``""`` for ``can.dbc``,
 ``detector.model`` or ``detector.calibration`` means the file bundled with the package
-for ``detector.profile``.
+for ``detector.profile``. ``detector.profile = "auto"`` (the default unless the config names
+a model or calibration of its own; then ``hdd-like``, as before auto) loads every bundled
+profile and lets the receiver choose (``receiver_profile``).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from gpsguard.config_artifacts import load_dbc as load_dbc
 from gpsguard.config_table import Table
 from gpsguard.errors import EX_CONFIG as EX_CONFIG
 from gpsguard.errors import ConfigError
+from gpsguard.receiver_profile import AUTO_PROFILE, FALLBACK_PROFILE
 
 SPEED_UNITS: dict[str, float] = {"km/h": 1.0 / 3.6, "m/s": 1.0, "mph": 0.44704}
 """Speed unit → metres per second per unit."""
@@ -38,6 +41,7 @@ YAW_RATE_UNITS: dict[str, float] = {"deg/s": math.pi / 180.0, "rad/s": 1.0}
 """Yaw rate unit → radians per second per unit."""
 YAW_POSITIVE: dict[str, float] = {"left": 1.0, "right": -1.0}
 """Sign that turns the DBC's yaw rate into gpsguard's convention (positive = left, CCW)."""
+DETECTOR_PROFILES = (AUTO_PROFILE, *BUNDLED_PROFILES)
 DETECTOR_MODES = ("gpsguard", "paper")
 LOG_LEVELS = ("debug", "info", "warning", "error")
 GPS_BAUDS = (4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
@@ -143,8 +147,13 @@ class DetectorConfig:
     mode: str
     model: Path
     calibration: Path
-    profile: str = DEFAULT_PROFILE
-    """The receiver profile whose bundled model and calibration ``""`` stands for."""
+    profile: str = AUTO_PROFILE
+    """The receiver profile whose bundled model and calibration ``""`` stands for; ``auto``:
+    chosen from the receiver (``model`` and ``calibration`` are then the fallback's)."""
+
+    @property
+    def auto(self) -> bool:
+        return self.profile == AUTO_PROFILE
 
 
 @dataclass(frozen=True)
@@ -303,8 +312,14 @@ def _output(t: Table) -> OutputConfig:
 
 
 def _detector(t: Table) -> DetectorConfig:
-    profile = t.choice("profile", tuple(BUNDLED_PROFILES), DEFAULT_PROFILE)
-    model, calibration = BUNDLED_PROFILES[profile]
+    own_files = [key for key in ("model", "calibration") if t.data.get(key, "")]
+    # a config that names its own files keeps the profile their "" partner meant before auto
+    profile = t.choice("profile", DETECTOR_PROFILES, DEFAULT_PROFILE if own_files else AUTO_PROFILE)
+    if profile == AUTO_PROFILE and own_files:
+        raise t.error(own_files[0], 'must be "" with detector.profile = "auto", which uses the '
+                      "bundled profiles' files (name the profile, e.g. \"consumer\", to use "
+                      "your own)")
+    model, calibration = BUNDLED_PROFILES[FALLBACK_PROFILE if profile == AUTO_PROFILE else profile]
     cfg = DetectorConfig(mode=t.choice("mode", DETECTOR_MODES, "gpsguard"),
                          model=t.path("model", "", bundled=model),
                          calibration=t.path("calibration", "", bundled=calibration),

@@ -17,22 +17,30 @@ from typing import TYPE_CHECKING
 import cantools
 from cantools.database.can import Database
 
-from gpsguard.artifacts import file_sha256, load_calibration_sections, load_model
+from gpsguard.artifacts import (
+    BUNDLED_PROFILES,
+    bundled_artifacts,
+    file_sha256,
+    load_calibration_sections,
+    load_model,
+)
 from gpsguard.core.consistency import ConsistencyCalibration
 from gpsguard.core.detector import Calibration
 from gpsguard.core.monitor import GPSGUARD
 from gpsguard.core.predictor import MlpPredictor
 from gpsguard.errors import CannotCreateError, ConfigError
+from gpsguard.receiver_profile import AUTO_PROFILE, FALLBACK_PROFILE
 
 if TYPE_CHECKING:
     from gpsguard.config import Config
 
 
 @dataclass(frozen=True)
-class Artifacts:
-    """What the config's files hold, loaded once and checked against the config."""
+class DetectorFiles:
+    """One receiver profile's model and calibration, loaded and checked."""
 
-    dbc: Database
+    model_path: Path
+    calibration_path: Path
     model: MlpPredictor
     calibration: Calibration
     consistency: ConsistencyCalibration | None
@@ -40,13 +48,47 @@ class Artifacts:
     calibration_sha256: str
 
 
+@dataclass(frozen=True)
+class Artifacts:
+    """What the config's files hold, loaded once and checked against the config."""
+
+    dbc: Database
+    detectors: dict[str, DetectorFiles]
+    """By profile: the configured one; with ``detector.profile = "auto"``, every bundled one."""
+    initial: str
+    """The profile the daemon is built with: the configured one, or auto's fallback."""
+
+    @property
+    def model(self) -> MlpPredictor:
+        return self.detectors[self.initial].model
+
+    @property
+    def calibration(self) -> Calibration:
+        return self.detectors[self.initial].calibration
+
+    @property
+    def consistency(self) -> ConsistencyCalibration | None:
+        return self.detectors[self.initial].consistency
+
+    @property
+    def calibration_sha256(self) -> str:
+        return self.detectors[self.initial].calibration_sha256
+
+
 def load_artifacts(config: Config) -> Artifacts:
-    """The DBC (with the configured signals), the model and its calibration sections."""
+    """The DBC (with the configured signals), and each profile's model and calibration
+    sections (``auto``: both bundled profiles', each loaded once)."""
     db = load_dbc(config)
     check_dbc(config, db)
     wants_consistency = config.detector.mode != "paper" and GPSGUARD.consistency is not None
-    model, calibration, consistency = load_detector(config, wants_consistency)
-    return Artifacts(db, model, calibration, consistency, file_sha256(config.detector.calibration))
+    detector = config.detector
+    if detector.profile != AUTO_PROFILE:
+        files = {detector.profile: load_detector(config, detector.model, detector.calibration,
+                                                 wants_consistency)}
+        return Artifacts(db, files, detector.profile)
+    files = {profile: load_detector(config, *bundled_artifacts(profile), wants_consistency)
+             for profile in BUNDLED_PROFILES}
+    return Artifacts(db, files, FALLBACK_PROFILE)
 
 
 def load_dbc(config: Config) -> Database:
@@ -93,19 +135,21 @@ def _listing(names: list[str], limit: int = 40) -> str:
     return shown + (f", … ({len(names) - limit} more)" if len(names) > limit else "")
 
 
-def load_detector(config: Config, with_consistency: bool
-                  ) -> tuple[MlpPredictor, Calibration, ConsistencyCalibration | None]:
-    """The model and its calibration sections; their ValueErrors become ConfigErrors."""
+def load_detector(config: Config, model_path: Path, calibration_path: Path,
+                  with_consistency: bool) -> DetectorFiles:
+    """A model and its calibration sections; their ValueErrors become ConfigErrors."""
     try:
-        predictor = load_model(config.detector.model)
+        predictor = load_model(model_path)
     except ValueError as exc:
         raise ConfigError(config.path, "detector.model", str(exc)) from exc
     try:
-        calibration, consistency = load_calibration_sections(config.detector.calibration, predictor,
+        calibration, consistency = load_calibration_sections(calibration_path, predictor,
                                                              with_consistency)
+        sha256 = file_sha256(calibration_path)
     except ValueError as exc:
         raise ConfigError(config.path, "detector.calibration", str(exc)) from exc
-    return predictor, calibration, consistency
+    return DetectorFiles(Path(model_path), Path(calibration_path), predictor, calibration,
+                         consistency, sha256)
 
 
 def check_writable_dirs(config: Config) -> None:

@@ -31,10 +31,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def startup_line(config: Config) -> str:
     """What the daemon starts with, in one log line: enough to tell two installs apart."""
     artifacts = config.loaded
+    files = "; ".join(f"{profile}: model {d.model.identity} ({d.model_path}), calibration sha256 "
+                      f"{d.calibration_sha256[:16]} ({d.calibration_path})"
+                      for profile, d in artifacts.detectors.items())
+    profile = ("auto (chosen from the receiver's first fixes)" if config.detector.auto
+               else config.detector.profile)
     return (f"gpsguard {__version__} starting: CAN {config.can.interface}/{config.can.channel}, "
-            f"GPS {config.gps.source_name}, mode {config.detector.mode}, model "
-            f"{artifacts.model.identity} ({config.detector.model}), calibration sha256 "
-            f"{artifacts.calibration_sha256[:16]} ({config.detector.calibration})")
+            f"GPS {config.gps.source_name}, mode {config.detector.mode}, profile {profile}, "
+            f"{files}")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -20,6 +20,7 @@ from gpsguard.core.monitor import Monitor
 from gpsguard.core.predictor import MlpPredictor
 from gpsguard.faultlog import new_event_id
 from gpsguard.frames import FrameCodec
+from gpsguard.runtime.auto_profile import AutoProfile, DetectorParts
 from gpsguard.runtime.can_input import CanDecoder, SignalSpec
 from gpsguard.runtime.clock import Clock
 from gpsguard.runtime.gps_source import GPSD_SILENT_PERIODS, GpsdLink, GpsLink, GpsSource, SerialLink
@@ -39,12 +40,43 @@ def input_decoder(config: Config) -> CanDecoder:
 
 def detector_parts(config: Config) -> tuple[MlpPredictor, Monitor, Path]:
     """The model, the monitor for ``detector.mode`` and the calibration file, from what
-    ``load_config`` loaded."""
-    artifacts = config.loaded
-    calibration_path = Path(config.detector.calibration)
+    ``load_config`` loaded (with ``auto``: the fallback profile's, used until one is chosen)."""
+    parts = profile_parts(config, config.loaded.initial)
+    return parts.model, parts.monitor, parts.calibration_path
+
+
+def profile_parts(config: Config, profile: str) -> DetectorParts:
+    """One loaded profile's detector, with a fresh monitor for ``detector.mode``."""
+    files = config.loaded.detectors[profile]
     mode = "paper" if config.detector.mode == "paper" else "gpsguard"
-    monitor = build_monitor(artifacts.calibration, mode, artifacts.consistency)
-    return artifacts.model, monitor, calibration_path
+    monitor = build_monitor(files.calibration, mode, files.consistency)
+    return DetectorParts(profile, files.model, monitor, files.calibration_path,
+                         files.calibration_sha256)
+
+
+def state_identity(config: Config, parts: DetectorParts) -> dict[str, str]:
+    """What a saved adaptive state must match to be restored: the model, calibration, mode."""
+    return {"model_identity": parts.model.identity, "calibration_sha256": parts.calibration_sha256,
+            "mode": config.detector.mode}
+
+
+def auto_profile(config: Config, pipeline: LivePipeline, recorder: FaultRecorder,
+                 store: StateStore) -> AutoProfile | None:
+    """With ``detector.profile = "auto"``: every loaded profile's detector, and what choosing
+    one changes (the pipeline's monitor and predictor, the fault log's and the state file's
+    identity); None for a configured profile."""
+    if not config.detector.auto:
+        return None
+
+    def use(parts: DetectorParts) -> None:
+        pipeline.monitor, pipeline.predictor = parts.monitor, parts.model
+        recorder.monitor = parts.monitor
+        recorder.identity = {"model_identity": parts.model.identity,
+                             "calibration": {"path": str(parts.calibration_path),
+                                             "sha256": parts.calibration_sha256}}
+        store.identity = state_identity(config, parts)
+
+    return AutoProfile({p: profile_parts(config, p) for p in config.loaded.detectors}, use)
 
 
 def open_bus(config: Config, decoder: CanDecoder) -> can.BusABC:
@@ -69,25 +101,23 @@ def build_daemon(config: Config, bus: can.BusABC, clock: Clock, watchdog_usec: s
     """The daemon for ``config`` on ``bus`` (reopened with ``open_bus`` after a receive error);
     ``gps`` defaults to the configured source (``gps_source``)."""
     decoder = input_decoder(config)
-    model, monitor, calibration_path = detector_parts(config)
-    pipeline = LivePipeline(monitor, model, config.can.speed.stale_after_s,
+    parts = profile_parts(config, config.loaded.initial)
+    pipeline = LivePipeline(parts.monitor, parts.model, config.can.speed.stale_after_s,
                             config.can.yaw_rate.stale_after_s, config.gps.latency_s,
                             config.can.hold_s)
     codec = FrameCodec(None, config.output.alert_id, config.output.status_id)
-    recorder = FaultRecorder(config, model.identity, calibration_path, monitor, clock.wall,
-                             clock.monotonic)
+    recorder = FaultRecorder(config, parts.model.identity, parts.calibration_path, parts.monitor,
+                             clock.wall, clock.monotonic)
     watchdog_s = int(watchdog_usec) / 1e6 / 2.0 if watchdog_usec else None
     schedule = Schedule(alert_period_s=1.0 / config.output.alert_rate_hz,
                         watchdog_period_s=watchdog_s,
                         state_period_s=config.state.save_interval_s)
-    store = StateStore(config.state.dir, {"model_identity": model.identity,
-                                          "calibration_sha256":
-                                          config.loaded.calibration_sha256,
-                                          "mode": config.detector.mode})
+    store = StateStore(config.state.dir, state_identity(config, parts))
     gps = gps if gps is not None else gps_source(config, clock)
     return Daemon(bus, gps, pipeline, decoder, codec, recorder, clock,
                   SystemdNotifier(notify_socket), config.gps.stale_after_s, schedule,
-                  lambda: new_event_id(clock.wall()), store, lambda: open_bus(config, decoder))
+                  lambda: new_event_id(clock.wall()), store, lambda: open_bus(config, decoder),
+                  auto_profile(config, pipeline, recorder, store))
 
 
 def systemd_environment() -> tuple[str | None, str | None]:

@@ -1,9 +1,14 @@
-"""systemd's notify protocol (READY=1, STATUS=, WATCHDOG=1, STOPPING=1) without extra packages."""
+"""systemd's notify protocol (READY=1, STATUS=, WATCHDOG=1, STOPPING=1) without extra packages,
+and the ``STATUS=`` text."""
 
 from __future__ import annotations
 
 import contextlib
 import socket
+
+from gpsguard.faultlog import utc_iso
+from gpsguard.frames import DaemonState
+from gpsguard.runtime.events import Event
 
 
 class SystemdNotifier:
@@ -34,3 +39,13 @@ class SystemdNotifier:
         with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC) as sock, \
                 contextlib.suppress(OSError):
             sock.sendto(state.encode(), self._address)
+
+
+def status_text(state: DaemonState, event: Event | None, onset_wall_s: float | None,
+                note: str | None = None) -> str:
+    """The state for ``systemctl status``: STATUS's state name, and while spoofing its type and
+    since when (UTC, from the wall clock at the onset); then ``note`` (auto's profile)."""
+    if state is not DaemonState.SPOOFING or event is None:
+        return state.label if note is None else f"{state.label}: {note}"
+    since = f" since {utc_iso(onset_wall_s)}" if onset_wall_s is not None else ""
+    return f"{state.label}: {event.attack.label}{since}" + ("" if note is None else f"; {note}")

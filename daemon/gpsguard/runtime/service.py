@@ -25,9 +25,9 @@ import can
 
 from gpsguard.core.alarm import AlarmState
 from gpsguard.core.monitor import Verdict
-from gpsguard.faultlog import utc_iso
 from gpsguard.frames import DaemonState, FrameCodec
 from gpsguard.nmea import GpsEpoch, NmeaReader
+from gpsguard.runtime.auto_profile import AutoProfile
 from gpsguard.runtime.can_gate import CanGate
 from gpsguard.runtime.can_input import CanDecoder
 from gpsguard.runtime.can_link import CanLink
@@ -49,7 +49,7 @@ from gpsguard.runtime.messages import (
     NmeaRead,
     can_link_message,
 )
-from gpsguard.runtime.notify import SystemdNotifier
+from gpsguard.runtime.notify import SystemdNotifier, status_text
 from gpsguard.runtime.pipeline import EpochResult, LivePipeline, PlacedEpoch
 from gpsguard.runtime.scheduler import Schedule, Scheduler
 from gpsguard.runtime.state import AdaptiveState, StateStore
@@ -103,7 +103,8 @@ class Daemon:
                  decoder: CanDecoder, codec: FrameCodec, recorder: Recorder, clock: Clock,
                  notifier: SystemdNotifier, gps_stale_s: float, schedule: Schedule,
                  event_ids: Callable[[], str], state_store: StateStore | None = None,
-                 reopen_bus: Callable[[], can.BusABC] | None = None) -> None:
+                 reopen_bus: Callable[[], can.BusABC] | None = None,
+                 profile: AutoProfile | None = None) -> None:
         self.mailbox = Mailbox(clock.monotonic)
         self.inbox = FrameInbox(clock.monotonic, lambda: self.mailbox.put(CanWake()))
         self.link = CanLink(bus, reopen_bus, self.inbox.on_message_received,
@@ -118,6 +119,8 @@ class Daemon:
         self.notifier = notifier
         self.event_ids = event_ids
         self.state_store = state_store
+        self.profile = profile
+        """``detector.profile = "auto"``: chooses the detector from the first fixes."""
         self.nmea = NmeaReader()
         self.states = StateTracker(gps_stale_s)
         self.counters = Counters()
@@ -162,7 +165,8 @@ class Daemon:
         gps_thread = threading.Thread(target=self._read_gps, name="gps-reader", daemon=True)
         gps_thread.start()
         self._threads.append(gps_thread)
-        self._restore_state()
+        if self.profile is None:
+            self._restore_state()  # with auto, once the profile is chosen
         self.notifier.status(status_text(self.states.state, None, None), ready=True)
         log.info("gpsguard running")
         now = self.clock.monotonic()
@@ -267,6 +271,8 @@ class Daemon:
 
     def _on_epoch(self, epoch: GpsEpoch) -> None:
         self.recorder.on_nmea(epoch.raw_lines, epoch.receive_s)
+        if self.profile is not None and self.profile.pending and not self._choose(epoch):
+            return
         placed = self.pipeline.place(epoch, after_link_loss=self._gps_restart)
         if epoch.has_position and not placed.dropped:
             # the GPS has a fix now, even while the epoch waits for its CAN frames
@@ -274,6 +280,21 @@ class Daemon:
         self.gate.add(placed)
         self._gps_restart = False
         self._release(self.clock.monotonic())
+
+    def _choose(self, epoch: GpsEpoch) -> bool:
+        """Auto: the epoch goes to the chooser; True when it made the choice (it is then the
+        first one judged), False while choosing (the epoch is counted, not judged)."""
+        assert self.profile is not None
+        if epoch.has_position:
+            self.states.on_fix(epoch.receive_s)  # a fix, though not judged: STATUS says starting
+        choice = self.profile.observe(epoch)
+        if choice is None:
+            return False
+        log.info("receiver profile %s (auto) chosen from %d fixes by %s: %s; %d epochs before "
+                 "it were not judged", choice.profile, choice.fixes, choice.rule, choice.reason,
+                 self.profile.waiting_epochs)
+        self._restore_state()
+        return True
 
     def _release(self, now_s: float) -> None:
         """Judge the epochs whose CAN data has arrived, or that waited long enough, in order."""
@@ -349,7 +370,7 @@ class Daemon:
                      saved.mu_m, saved.sigma_m)
 
     def _save_state(self) -> None:
-        if self.state_store is not None:
+        if self.state_store is not None and (self.profile is None or not self.profile.pending):
             n, mu, sigma = self.pipeline.monitor.detector.dbscan.state()
             self.state_store.save(AdaptiveState(n, mu, sigma))
 
@@ -361,12 +382,15 @@ class Daemon:
         return self.codec.alert(attack, disp, speed, eps, score, active, verdict.alarm_state)
 
     def _status(self) -> can.Message:
-        if self.states.state != self._reported:
+        state, note = self.states.state, None
+        if self.profile is not None:
+            state, note = self.profile.shown(state)
+        if state != self._reported:
             # one line per change of what STATUS says: visible even while the bus is down
-            log.info("state %s -> %s", self._reported.label, self.states.state.label)
-            self._reported = self.states.state
-        self.notifier.status(status_text(self.states.state, self.states.event, self._onset_wall_s))
-        return self.codec.status(self.states.state, self.nmea.stats.bad_sentences,
+            log.info("state %s -> %s", self._reported.label, state.label)
+            self._reported = state
+        self.notifier.status(status_text(state, self.states.event, self._onset_wall_s, note))
+        return self.codec.status(state, self.nmea.stats.bad_sentences,
                                  self.decoder.bad_total, self.mailbox.dropped + self.inbox.dropped,
                                  self.states.gps_fix(self.clock.monotonic()),
                                  self._alarm_state(), self.recorder.lost)
@@ -388,11 +412,3 @@ class Daemon:
             log.warning("CAN send recovered")
             self._send_failing = False
 
-
-def status_text(state: DaemonState, event: Event | None, onset_wall_s: float | None) -> str:
-    """The state for ``systemctl status``: STATUS's state name, and while spoofing its type and
-    since when (UTC, from the wall clock at the onset)."""
-    if state is not DaemonState.SPOOFING or event is None:
-        return state.label
-    since = f" since {utc_iso(onset_wall_s)}" if onset_wall_s is not None else ""
-    return f"{state.label}: {event.attack.label}{since}"
