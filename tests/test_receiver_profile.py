@@ -4,50 +4,27 @@ the real receivers of the gpsd corpus."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import json
 from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from gpsguard.nmea import GpsEpoch, NmeaReader
+from gpsguard import cli
 from gpsguard.receiver_profile import (
     DECIDE_WITHIN_S,
     NOISE_DIFFERENCES,
     ProfileChooser,
     choose_profile,
 )
-from gpsguard_tools.drive import Drive
-from gpsguard_tools.nmea_writer import format_gga, format_gst, format_rmc
+from gpsguard_tools.auto_profile_bench import drive_nmea, epochs_of
+from gpsguard_tools.nmea_writer import format_gga, format_gst
 from gpsguard_tools.synth import synthesize_drive
 
 GPSD = Path(__file__).parent / "data" / "gpsd"
 SEEDS = (4101, 4102, 4103)
 """Drives the tests write; not the seeds the figures in docs/receivers.md were measured on."""
-
-Extra = Callable[[datetime], str]
-
-
-def drive_nmea(drive: Drive, rate_hz: float, quality: int = 1, minute_decimals: int = 6,
-               extra: Extra | None = None, seconds: float = 40.0) -> bytes:
-    """The drive's first ``seconds`` of fixes at ``rate_hz`` as GGA + RMC (+ ``extra``)."""
-    t = drive.gps_t_s
-    phase = (t - t[0]) * rate_hz
-    keep = np.flatnonzero((np.abs(phase - np.round(phase)) < 1e-3) & (t - t[0] <= seconds))
-    lines = []
-    for i in keep:
-        utc = datetime.fromtimestamp(float(t[i]), tz=UTC)
-        lat, lon = float(drive.lat_deg[i]), float(drive.lon_deg[i])
-        lines.append(format_gga(utc, lat, lon, quality=quality, minute_decimals=minute_decimals)
-                     + format_rmc(utc, lat, lon, 10.0, 0.0, minute_decimals=minute_decimals)
-                     + (extra(utc) if extra is not None else ""))
-    return "".join(lines).encode()
-
-
-def epochs_of(data: bytes) -> list[GpsEpoch]:
-    reader = NmeaReader()
-    return reader.feed(data, 0.0) + reader.flush(float("inf"))
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -139,3 +116,17 @@ def test_the_gpsd_corpus_receivers_are_consumer_grade(name: str) -> None:
     """Real receivers (a chartplotter, a SiRF-II puck) at 1 Hz with GGA quality 1."""
     choice = choose_profile(epochs_of((GPSD / name).read_bytes()))
     assert (choice.profile, choice.rule) == ("consumer", "rate"), choice
+
+
+def test_gps_check_says_what_auto_would_pick_and_why(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    rtk = tmp_path / "rtk.nmea"
+    rtk.write_bytes(drive_nmea(synthesize_drive(SEEDS[0], 1.0, "hdd-like"), 10.0, quality=4))
+    assert cli.main(["gps-check", str(rtk)]) == 0
+    line = [x for x in capsys.readouterr().out.splitlines() if x.startswith("auto profile:")]
+    assert line == ["auto profile: hdd-like (rtk-quality: GGA fix quality 4 (RTK fixed); decided "
+                    "after 1 valid fixes)"]
+    assert cli.main(["gps-check", "--json", str(GPSD / "bundg_zeus_9.nmea")]) == 0
+    auto = json.loads(capsys.readouterr().out)["auto_profile"]
+    assert (auto["profile"], auto["rule"], auto["fixes"]) == ("consumer", "rate", 6)
+    assert auto["reason"].startswith("1 Hz fixes")
