@@ -6,13 +6,20 @@ from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import can
 import pytest
 
-from gpsguard.frames import DaemonState
-from gpsguard_tools.demo import run_scenario
+from gpsguard.config import load_config
+from gpsguard.frames import DaemonState, FrameCodec
+from gpsguard.runtime.assemble import build_daemon
+from gpsguard.runtime.clock import SystemClock
+from gpsguard.runtime.service import Daemon
+from gpsguard.runtime.state import AdaptiveState, StateStore
+from gpsguard_tools.auto_profile_bench import drive_nmea
+from gpsguard_tools.demo import demo_config_text, run_scenario
 from gpsguard_tools.nmea_writer import with_checksum
 from gpsguard_tools.synth import synthesize_drive
 
@@ -58,3 +65,48 @@ def test_auto_judges_a_drive_with_the_profile_its_receiver_shows(
     assert set(states[:first_ok]) == {DaemonState.STARTING}
     assert set(states[first_ok:]) == {DaemonState.OK}, states
     assert result.false_alarms == 0
+
+
+@pytest.fixture
+def auto_daemon(tmp_path: Path) -> Iterator[Daemon]:
+    (tmp_path / "gpsguard.toml").write_text(demo_config_text(tmp_path, "test-auto", "/dev/null"))
+    bus = can.Bus(interface="virtual", channel="test-auto", receive_own_messages=False)
+    yield build_daemon(load_config(tmp_path / "gpsguard.toml"), bus, SystemClock())
+    bus.shutdown()
+
+
+def test_while_choosing_no_epoch_is_judged_and_status_says_starting(auto_daemon: Daemon) -> None:
+    daemon, profile = auto_daemon, auto_daemon.profile
+    assert profile is not None and profile.pending
+    ten_fixes = drive_nmea(synthesize_drive(SEED, 0.5, "consumer"), 10.0, seconds=0.95)
+    daemon._on_nmea(ten_fixes, daemon.clock.monotonic())
+    daemon._on_nmea(b"", daemon.clock.monotonic() + 1.0)  # the last epoch completes by timeout
+    for epoch in daemon.nmea.flush(daemon.clock.monotonic() + 1.0):
+        daemon._on_epoch(epoch)
+    assert profile.pending and profile.waiting_epochs == 10
+    assert daemon.pipeline._last_utc_s is None  # none was placed on the clock, none judged
+    status = FrameCodec().decode(daemon._status())
+    assert status["STATE"] == DaemonState.STARTING and status["GPS_FIX"] == 1
+    assert daemon.notifier.status_text == ("starting: choosing the receiver profile (auto, 10 "
+                                           "fixes so far)")
+
+
+def test_the_choice_swaps_in_its_profiles_detector_and_its_saved_state(
+        auto_daemon: Daemon) -> None:
+    daemon, profile = auto_daemon, auto_daemon.profile
+    assert profile is not None and daemon.state_store is not None
+    rtk = profile.parts["hdd-like"]
+    daemon._save_state()  # nothing learnt while choosing: nothing saved
+    assert not daemon.state_store.path.exists()
+    StateStore(daemon.state_store.path.parent,
+               {"model_identity": rtk.model.identity, "calibration_sha256": rtk.calibration_sha256,
+                "mode": "gpsguard"}).save(AdaptiveState(345_678, 0.031, 0.012))
+    data = drive_nmea(synthesize_drive(SEED, 0.5, "hdd-like"), 10.0, quality=4, seconds=0.25)
+    daemon._on_nmea(data, daemon.clock.monotonic())
+    assert profile.choice is not None and profile.choice.profile == "hdd-like"
+    assert daemon.pipeline.monitor is rtk.monitor and daemon.pipeline.predictor is rtk.model
+    assert daemon.recorder.identity["model_identity"] == rtk.model.identity  # type: ignore[attr-defined]
+    assert rtk.monitor.detector.dbscan.state()[0] == 345_678
+    daemon._status()
+    assert daemon.notifier.status_text is not None
+    assert daemon.notifier.status_text.endswith("profile hdd-like (auto)")
