@@ -7,6 +7,7 @@ decision's log line. The choice is made once and kept (no switching back and for
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +17,8 @@ from gpsguard.core.predictor import MlpPredictor
 from gpsguard.frames import DaemonState
 from gpsguard.nmea import GpsEpoch
 from gpsguard.receiver_profile import ProfileChoice, ProfileChooser
+
+log = logging.getLogger("gpsguard")
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,9 @@ class AutoProfile:
             self.waiting_epochs += 1
             return None
         self.use(self.parts[choice.profile])
+        log.info("receiver profile %s (auto) chosen from %d fixes by %s: %s; %d epochs before "
+                 "it were not judged", choice.profile, choice.fixes, choice.rule, choice.reason,
+                 self.waiting_epochs)
         return choice
 
     def shown(self, state: DaemonState) -> tuple[DaemonState, str | None]:

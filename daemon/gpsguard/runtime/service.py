@@ -119,8 +119,7 @@ class Daemon:
         self.notifier = notifier
         self.event_ids = event_ids
         self.state_store = state_store
-        self.profile = profile
-        """``detector.profile = "auto"``: chooses the detector from the first fixes."""
+        self.profile = profile  # detector.profile = "auto": chooses the detector from the first fixes
         self.nmea = NmeaReader()
         self.states = StateTracker(gps_stale_s)
         self.counters = Counters()
@@ -271,7 +270,7 @@ class Daemon:
 
     def _on_epoch(self, epoch: GpsEpoch) -> None:
         self.recorder.on_nmea(epoch.raw_lines, epoch.receive_s)
-        if self.profile is not None and self.profile.pending and not self._choose(epoch):
+        if self.profile is not None and self.profile.pending and not self._choose(self.profile, epoch):
             return
         placed = self.pipeline.place(epoch, after_link_loss=self._gps_restart)
         if epoch.has_position and not placed.dropped:
@@ -281,18 +280,12 @@ class Daemon:
         self._gps_restart = False
         self._release(self.clock.monotonic())
 
-    def _choose(self, epoch: GpsEpoch) -> bool:
-        """Auto: the epoch goes to the chooser; True when it made the choice (it is then the
-        first one judged), False while choosing (the epoch is counted, not judged)."""
-        assert self.profile is not None
+    def _choose(self, profile: AutoProfile, epoch: GpsEpoch) -> bool:
+        """Auto: True when this epoch made the choice (it is the first one judged)."""
         if epoch.has_position:
             self.states.on_fix(epoch.receive_s)  # a fix, though not judged: STATUS says starting
-        choice = self.profile.observe(epoch)
-        if choice is None:
+        if profile.observe(epoch) is None:
             return False
-        log.info("receiver profile %s (auto) chosen from %d fixes by %s: %s; %d epochs before "
-                 "it were not judged", choice.profile, choice.fixes, choice.rule, choice.reason,
-                 self.profile.waiting_epochs)
         self._restore_state()
         return True
 
