@@ -355,3 +355,29 @@ def test_bus_kwargs_pass_the_bitrate_only_where_the_interface_takes_it(toyota: P
 
 def test_ex_config_is_sysexits_78() -> None:
     assert EX_CONFIG == 78
+
+
+def test_auto_is_the_default_and_loads_every_bundled_profile(tmp_path: Path) -> None:
+    config = load_config(write_config(tmp_path, MINIMAL))
+    assert config.detector.profile == "auto" and config.detector.auto
+    detectors = config.loaded.detectors
+    assert {p: (d.model_path.name, d.calibration_path.name) for p, d in detectors.items()} == {
+        "hdd-like": ("model.npz", "calibration.json"),
+        "consumer": ("model-consumer.npz", "calibration-consumer.json")}
+    # until the receiver has chosen, the daemon is built with the noisier profile's files
+    assert config.loaded.initial == "consumer"
+    assert config.loaded.model is detectors["consumer"].model
+
+
+def test_auto_takes_no_files_of_the_users_own(tmp_path: Path) -> None:
+    exc = error_for(tmp_path, MINIMAL + '[detector]\nprofile = "auto"\nmodel = "my.npz"\n')
+    assert exc.key == "detector.model" and 'with detector.profile = "auto"' in str(exc)
+
+
+def test_a_config_naming_its_own_calibration_keeps_the_profile_it_had_before_auto(
+        tmp_path: Path) -> None:
+    (tmp_path / "mine.json").write_bytes(bundled_path("calibration.json").read_bytes())
+    config = load_config(write_config(tmp_path, MINIMAL + '[detector]\ncalibration = "mine.json"\n'))
+    assert config.detector.profile == "hdd-like" and not config.detector.auto
+    assert config.detector.model == bundled_path("model.npz")
+    assert list(config.loaded.detectors) == ["hdd-like"]
