@@ -17,8 +17,8 @@
 A wrong ``consumer`` on an RTK receiver costs sensitivity; a wrong ``hdd-like`` on a consumer
 receiver costs alarms that never clear: every rule that is unsure says ``consumer``.
 The noise test sees white noise only, not an error that wanders over minutes: a consumer
-receiver at 5 Hz or more that smooths its positions to centimetres between fixes, and says
-neither its fix quality nor its σ, passes it (docs/receivers.md). Rules 1-3 come first.
+receiver at 5 Hz or more that smooths its positions to centimetres between fixes and sends
+no GST passes it, GGA quality 1 or not (docs/receivers.md). Rules 1-3 come first.
 Pure: epochs in, a ``ProfileChoice`` out; no clock, no I/O.
 """
 
