@@ -98,8 +98,10 @@ def run_wrapped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, wrap: type[Daem
         return build_daemon(config, buses[-1], clock)
 
     monkeypatch.setattr(demo, "build_daemon", build)
-    result = run_events(tmp_path, speed, lambda ch, port, d: demo_config_text(d, ch, port),
-                        events, [], announce=False)
+    # the drives are hdd-like; named, so the daemon judges from the first fix (auto would
+    # first take some seconds of fixes to choose)
+    result = run_events(tmp_path, speed, lambda ch, port, d: demo_config_text(d, ch, port)
+                        + '\n[detector]\nprofile = "hdd-like"\n', events, [], announce=False)
     buses[0].shutdown()  # the run shut down the bus inside
     return buses[0], result
 
