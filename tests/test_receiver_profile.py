@@ -74,7 +74,7 @@ def test_positions_on_a_coarse_grid_cannot_show_rtk_grade_noise() -> None:
     fine = choose_profile(epochs_of(drive_nmea(drive, 10.0, minute_decimals=6)))
     assert fine.profile == "hdd-like"
     assert (choice.profile, choice.rule) == ("consumer", "noise"), choice
-    assert "steps of" in choice.reason
+    assert choice.reason.endswith("hide RTK-grade noise")
 
 
 def test_without_evidence_it_falls_back_to_consumer_within_its_bound() -> None:

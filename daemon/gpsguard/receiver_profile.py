@@ -33,6 +33,7 @@ import numpy as np
 
 from gpsguard.core.geo import LocalFrame
 from gpsguard.nmea import SECONDS_PER_DAY, GpsEpoch
+from gpsguard.quantization import MIN_DISTINCT, position_steps
 
 AUTO_PROFILE = "auto"
 """The ``detector.profile`` value that asks for this chooser."""
@@ -61,8 +62,9 @@ WHITE_AUTOCORRELATION = -0.4
 """The lag-1 autocorrelation of third differences is -0.75 for white noise; above this,
 they are the receiver's filter or the car's motion, not its noise."""
 MAX_GRID_M = 0.05
-"""Positions whose smallest step between distinct values (m, per axis) is coarser than this
-are printed too coarsely to show RTK-grade noise (4 decimals of a minute: 0.19 m north)."""
+"""Positions on a grid coarser than this (a step, m, ``gpsguard.quantization``) are printed too
+coarsely to show RTK-grade noise (4 decimals of a minute: 0.19 m north); so are positions with
+too few distinct values to tell a grid (a car standing still on a coarse grid)."""
 DECIDE_WITHIN_S = 30.0
 """Valid fixes spanning this long (s, receiver time) without a decision: the fallback."""
 THIRD_DIFFERENCE_VARIANCE = 20.0
@@ -103,8 +105,8 @@ class ProfileChooser:
         self._run: deque[tuple[float, float, float]] = deque(maxlen=4)
         """The last fixes of the current evenly spaced run: (utc s, east m, north m)."""
         self._differences: list[tuple[float, float]] = []
-        self._east_m: list[float] = []
-        self._north_m: list[float] = []
+        self._lat_deg: list[float] = []
+        self._lon_deg: list[float] = []
         self._frame: LocalFrame | None = None
         self._span_s = 0.0
 
@@ -147,8 +149,8 @@ class ProfileChooser:
             self._frame = LocalFrame(lat_deg, lon_deg)
         east, north = self._frame.point_to_east_north(lat_deg, lon_deg)
         self._run.append((utc_s, east, north))
-        self._east_m.append(east)
-        self._north_m.append(north)
+        self._lat_deg.append(lat_deg)
+        self._lon_deg.append(lon_deg)
         if len(self._run) == 4:
             x = list(self._run)
             self._differences.append(tuple(  # type: ignore[arg-type]
@@ -184,13 +186,13 @@ class ProfileChooser:
         sigma_m = max(_robust_sigma(d[:, 0]), _robust_sigma(d[:, 1])) \
             / math.sqrt(THIRD_DIFFERENCE_VARIANCE)
         autocorrelation = max(_lag1(d[:, 0]), _lag1(d[:, 1]))
-        step_m = max(_smallest_step_m(self._east_m), _smallest_step_m(self._north_m))
+        step_m = _grid_m(self._lat_deg, self._lon_deg)
         seen = (f"position noise {sigma_m:.3f} m from {d.shape[0]} third differences, their "
                 f"lag-1 autocorrelation {autocorrelation:.2f}")
         if step_m > MAX_GRID_M:
-            return self._chosen(FALLBACK_PROFILE, "noise",
-                                f"{seen}; positions in steps of {step_m:.3f} m or more hide "
-                                "RTK-grade noise")
+            grid = "too few distinct positions" if math.isinf(step_m) else \
+                f"positions in steps of {step_m:.3f} m"
+            return self._chosen(FALLBACK_PROFILE, "noise", f"{seen}; {grid} hide RTK-grade noise")
         if sigma_m > RTK_SIGMA_M:
             return self._chosen(FALLBACK_PROFILE, "noise", f"{seen}: above {RTK_SIGMA_M:g} m")
         if autocorrelation > WHITE_AUTOCORRELATION:
@@ -227,10 +229,13 @@ def _robust_sigma(values: np.ndarray) -> float:
     return float(MAD_TO_SIGMA * np.median(np.abs(values - np.median(values))))
 
 
-def _smallest_step_m(values_m: list[float]) -> float:
-    """The smallest gap between distinct values (m); infinite with a single value."""
-    gaps = np.diff(np.unique(np.round(np.asarray(values_m), 6)))
-    return float(gaps.min()) if gaps.size else math.inf
+def _grid_m(lat_deg: list[float], lon_deg: list[float]) -> float:
+    """The coarser axis's grid step (m); 0 on no grid (finer than ``quantization`` tells);
+    infinite when an axis has too few distinct values to tell its grid."""
+    steps = position_steps(lat_deg, lon_deg)
+    if min(steps.distinct) < MIN_DISTINCT:
+        return math.inf
+    return max((s for s in (steps.north_m, steps.east_m) if s is not None), default=0.0)
 
 
 def _lag1(values: np.ndarray) -> float:
