@@ -139,7 +139,9 @@ def test_a_running_daemon_has_no_listening_or_network_socket(tmp_path: Path, pty
     config = tmp_path / "gpsguard.toml"
     config.write_text(f'[can]\ninterface = "virtual"\nchannel = "fp-{os.getpid()}"\n'
                       f'[gps]\nport = "{pty_path}"\n[log]\ndir = "{tmp_path}/log"\n'
-                      f'[state]\ndir = "{tmp_path}/state"\n')
+                      f'[state]\ndir = "{tmp_path}/state"\n'
+                      # a named profile saves its state at shutdown (auto: once it has chosen)
+                      '[detector]\nprofile = "hdd-like"\n')
     proc = subprocess.Popen([sys.executable, "-m", "gpsguard", "run", "--config", str(config)],
                             env=dict(os.environ, NOTIFY_SOCKET=notify_path), umask=0o000,
                             stderr=subprocess.PIPE, text=True)
