@@ -20,22 +20,16 @@ from gpsguard.runtime.service import Daemon
 from gpsguard.runtime.state import AdaptiveState, StateStore
 from gpsguard_tools.auto_profile_bench import drive_nmea
 from gpsguard_tools.demo import demo_config_text, run_scenario
-from gpsguard_tools.nmea_writer import with_checksum
 from gpsguard_tools.synth import synthesize_drive
 
 SPEED = 5.0
 SEED = 4111
 
 
-def as_rtk_receiver(_t_rel_s: float, data: bytes) -> bytes:
-    """The epoch's GGA with fix quality 4 (RTK fixed), as an RTK receiver writes it."""
-    lines = []
-    for line in data.decode("ascii").splitlines():
-        fields = line[1:line.index("*")].split(",")
-        if fields[0].endswith("GGA"):
-            fields[6] = "4"
-            line = with_checksum(",".join(fields)).strip()
-        lines.append(line + "\r\n")
+def rmc_only(_t_rel_s: float, data: bytes) -> bytes:
+    """The epoch's RMC alone: a receiver that says nothing of its fix's quality or σ."""
+    lines = [line for line in data.decode("ascii").splitlines(keepends=True)
+             if line[3:6] == "RMC"]
     return "".join(lines).encode("ascii")
 
 
@@ -43,9 +37,10 @@ Filter = Callable[[float, bytes], bytes] | None
 
 
 @pytest.mark.parametrize(("profile", "nmea_filter", "rule"), [
-    ("consumer", None, "noise"),
-    ("hdd-like", None, "noise"),
-    ("hdd-like", as_rtk_receiver, "rtk-quality"),
+    ("consumer", None, "fix-quality"),  # GGA quality 1 (replay.receiver_output)
+    ("hdd-like", None, "rtk-quality"),  # GGA quality 4 and a GST
+    ("hdd-like", rmc_only, "noise"),
+    ("consumer", rmc_only, "noise"),
 ])
 def test_auto_judges_a_drive_with_the_profile_its_receiver_shows(
         tmp_path: Path, caplog: pytest.LogCaptureFixture, profile: str, nmea_filter: Filter,
@@ -58,7 +53,7 @@ def test_auto_judges_a_drive_with_the_profile_its_receiver_shows(
     assert f"receiver profile {profile} (auto) chosen from " in chosen[0], chosen[0]
     assert f" by {rule}: " in chosen[0]
     waited = re.search(r"; (\d+) epochs before it were not judged", chosen[0])
-    assert waited is not None and (int(waited[1]) > 0) == (rule == "noise"), chosen[0]
+    assert waited is not None and (int(waited[1]) > 0) == (rule != "rtk-quality"), chosen[0]
     states = [int(s["STATE"]) for _, s in result.capture.status]
     # starting while the profile is chosen (fixes come, none is judged), then ok for good
     first_ok = states.index(DaemonState.OK)
@@ -84,7 +79,8 @@ def test_while_choosing_no_epoch_is_judged_and_status_says_starting(auto_daemon:
     for epoch in daemon.nmea.flush(daemon.clock.monotonic() + 1.0):
         daemon._on_epoch(epoch)
     assert profile.pending and profile.waiting_epochs == 10
-    assert daemon.pipeline._last_utc_s is None  # none was placed on the clock, none judged
+    placed = daemon.pipeline.placer.counts
+    assert placed.placed == 0 and daemon.pipeline.judged_fixes == 0  # none placed, none judged
     status = FrameCodec().decode(daemon._status())
     assert status["STATE"] == DaemonState.STARTING and status["GPS_FIX"] == 1
     assert daemon.notifier.status_text == ("starting: choosing the receiver profile (auto, 10 "

@@ -34,9 +34,9 @@ def test_the_real_60_s_raise_no_alarm(tmp_path: Path) -> None:
     assert result.facts["epochs"] >= 570
     assert result.capture.onsets() == []
     states = [int(s["STATE"]) for _, s in result.capture.status]
-    # starting while auto chooses the profile from the first fixes (7 s of 10 Hz), then ok
+    # starting until the first fixes are judged, then ok
     first_ok = states.index(1)
-    assert set(states[:first_ok]) == {0} and first_ok <= 10, states
+    assert set(states[:first_ok]) <= {0} and first_ok <= 10, states
     assert set(states[first_ok:]) == {1}, states
 
 

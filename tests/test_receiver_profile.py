@@ -19,7 +19,7 @@ from gpsguard.receiver_profile import (
     choose_profile,
 )
 from gpsguard_tools.auto_profile_bench import drive_nmea, epochs_of
-from gpsguard_tools.nmea_writer import format_gga, format_gst
+from gpsguard_tools.nmea_writer import format_gga, format_gst, format_rmc
 from gpsguard_tools.synth import synthesize_drive
 
 GPSD = Path(__file__).parent / "data" / "gpsd"
@@ -82,7 +82,7 @@ def test_without_evidence_it_falls_back_to_consumer_within_its_bound() -> None:
     noise estimate: after DECIDE_WITHIN_S seconds of them, consumer."""
     start = datetime(2026, 12, 21, 12, tzinfo=UTC).timestamp()
     times = start + np.cumsum(np.tile([0.1, 0.2], 150))
-    lines = "".join(format_gga(datetime.fromtimestamp(float(t), tz=UTC), 48.1, 11.5)
+    lines = "".join(format_rmc(datetime.fromtimestamp(float(t), tz=UTC), 48.1, 11.5, 10.0, 0.0)
                     for t in times)
     chooser = ProfileChooser()
     choice = next(c for e in epochs_of(lines.encode()) if (c := chooser.observe(e)) is not None)
@@ -115,7 +115,7 @@ def test_epochs_without_a_fix_are_counted_but_are_no_evidence() -> None:
 def test_the_gpsd_corpus_receivers_are_consumer_grade(name: str) -> None:
     """Real receivers (a chartplotter, a SiRF-II puck) at 1 Hz with GGA quality 1."""
     choice = choose_profile(epochs_of((GPSD / name).read_bytes()))
-    assert (choice.profile, choice.rule) == ("consumer", "rate"), choice
+    assert (choice.profile, choice.rule) == ("consumer", "fix-quality"), choice
 
 
 def test_gps_check_says_what_auto_would_pick_and_why(tmp_path: Path,
@@ -128,5 +128,22 @@ def test_gps_check_says_what_auto_would_pick_and_why(tmp_path: Path,
                     "after 1 valid fixes)"]
     assert cli.main(["gps-check", "--json", str(GPSD / "bundg_zeus_9.nmea")]) == 0
     auto = json.loads(capsys.readouterr().out)["auto_profile"]
-    assert (auto["profile"], auto["rule"], auto["fixes"]) == ("consumer", "rate", 6)
-    assert auto["reason"].startswith("1 Hz fixes")
+    assert (auto["profile"], auto["rule"], auto["fixes"]) == ("consumer", "fix-quality", 6)
+    assert auto["reason"] == "GGA fix quality 1 for 5.0 s: the receiver has no RTK fix"
+
+
+def test_a_receiver_that_says_its_fix_is_not_rtk_is_consumer_however_quiet_its_positions() -> None:
+    # an RTK drive's centimetre noise, but GGA says a plain GPS fix: what the receiver says
+    # of itself wins over a guess from its noise (a consumer receiver smoothing its positions)
+    drive = synthesize_drive(SEEDS[0], 1.0, "hdd-like")
+    choice = choose_profile(epochs_of(drive_nmea(drive, 10.0, quality=1)))
+    assert (choice.profile, choice.rule) == ("consumer", "fix-quality"), choice
+    assert choice.fixes == 51  # 5 s of 10 Hz fixes: time for a converging RTK receiver to say so
+
+
+def test_an_rtk_receiver_that_reaches_its_rtk_fix_within_the_wait_is_hdd_like() -> None:
+    drive = synthesize_drive(SEEDS[0], 1.0, "hdd-like")
+    converging = epochs_of(drive_nmea(drive, 10.0, quality=1, seconds=3.0))
+    fixed = epochs_of(drive_nmea(drive, 10.0, quality=4))[31:]
+    choice = choose_profile(converging + fixed)
+    assert (choice.profile, choice.rule) == ("hdd-like", "rtk-quality"), choice

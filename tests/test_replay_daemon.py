@@ -37,4 +37,7 @@ def test_the_daemon_reads_every_fix_of_a_jittered_1hz_drive_and_judges_those_eva
                           epoch_fixes(prepared, prepared.gps_east_m, prepared.gps_north_m))
     judged = int(offline.decided.sum())
     assert judged >= 0.98 * fixes
-    assert result.facts["judged_fixes"] == judged
+    # (detector.profile = "auto" judges nothing until it has chosen: the epochs it waited)
+    waited = result.facts["auto_profile"]["waiting_epochs"]
+    assert result.facts["auto_profile"]["chosen"]["profile"] == "consumer" and waited < 10
+    assert result.facts["judged_fixes"] == judged - waited

@@ -6,19 +6,22 @@
 1. the receiver says it has an RTK fix (GGA quality 4 fixed, 5 float) → ``hdd-like``;
 2. the receiver gives its own accuracy (GST σ of latitude and longitude): RTK-grade
    (≤ ``RTK_SIGMA_M``) → ``hdd-like``, coarser → ``consumer``;
-3. its rate: slower than ``MIN_NOISE_RATE_HZ`` the fix-to-fix noise cannot be told from the
+3. the receiver says its fix is not RTK (GGA quality 1-3, 6) for ``NON_RTK_S`` of valid
+   fixes → ``consumer``: what it says of itself is not overruled by a guess from its noise;
+4. its rate: slower than ``MIN_NOISE_RATE_HZ`` the fix-to-fix noise cannot be told from the
    car's own motion → ``SLOW_RECEIVER_PROFILE``;
-4. the noise of its positions: third differences of consecutive, evenly spaced fixes cancel
-   constant velocity and constant acceleration (a jerk of 2 m/s³ leaves 2 mm at 10 Hz), so
-   what remains is the receiver's white position noise; RTK-grade, alternating in sign as
-   white noise does, on a grid fine enough to show it → ``hdd-like``; otherwise → ``consumer``;
-5. nothing decided after ``DECIDE_WITHIN_S`` s of valid fixes → ``FALLBACK_PROFILE``.
+5. a receiver that sends no GGA quality: the noise of its positions. Third differences of
+   consecutive, evenly spaced fixes cancel constant velocity and constant acceleration (a jerk
+   of 2 m/s³ leaves 2 mm at 10 Hz), so what remains is the receiver's white position noise;
+   RTK-grade, alternating in sign as white noise does, on a grid fine enough to show it →
+   ``hdd-like``; otherwise → ``consumer``;
+6. nothing decided after ``DECIDE_WITHIN_S`` s of valid fixes → ``FALLBACK_PROFILE``.
 
 A wrong ``consumer`` on an RTK receiver costs sensitivity; a wrong ``hdd-like`` on a consumer
 receiver costs alarms that never clear: every rule that is unsure says ``consumer``.
 The noise test sees white noise only, not an error that wanders over minutes: a consumer
-receiver at 5 Hz or more that smooths its positions to centimetres between fixes and sends
-no GST passes it, GGA quality 1 or not (docs/receivers.md). Rules 1-3 come first.
+receiver at 5 Hz or more that smooths its positions to centimetres between fixes passes it
+(docs/receivers.md), so it is asked only of a receiver that says nothing of its fix.
 Pure: epochs in, a ``ProfileChoice`` out; no clock, no I/O.
 """
 
@@ -45,6 +48,9 @@ SLOW_RECEIVER_PROFILE = FALLBACK_PROFILE
 own profile here)."""
 RTK_QUALITIES = frozenset({4, 5})
 """GGA quality indicators of an RTK fix (4 fixed, 5 float)."""
+NON_RTK_S = 5.0
+"""Valid fixes spanning this long (s, receiver time) whose GGA says a fix that is not RTK: the
+receiver is not RTK-grade (an RTK receiver still converging gets this long to say so)."""
 RTK_SIGMA_M = 0.1
 """A receiver noise (σ per axis, m) at or below which it is RTK-grade."""
 GST_FIXES = 5
@@ -78,7 +84,8 @@ class ProfileChoice:
 
     profile: str
     rule: str
-    """Which evidence decided: ``rtk-quality``, ``gst``, ``rate``, ``noise`` or ``nothing``."""
+    """Which evidence decided: ``rtk-quality``, ``gst``, ``fix-quality``, ``rate``, ``noise`` or
+    ``nothing``."""
     reason: str
     """What was seen, in words (for the log, STATUS-adjacent lines and gps-check)."""
     fixes: int
@@ -109,6 +116,10 @@ class ProfileChooser:
         self._lon_deg: list[float] = []
         self._frame: LocalFrame | None = None
         self._span_s = 0.0
+        self._non_rtk_from_s: float | None = None
+        """Receiver time of the first fix whose GGA said a fix that is not RTK ..."""
+        self._non_rtk_quality: int | None = None
+        """... and the quality it said."""
 
     def observe(self, epoch: GpsEpoch) -> ProfileChoice | None:
         """Take one epoch; the choice once made (the same one from then on), else None."""
@@ -142,6 +153,9 @@ class ProfileChooser:
             if self._run and not _even(interval, self._run):
                 self._run.clear()
         self._last_utc_s = utc_s
+        if epoch.fix_quality is not None and epoch.fix_quality not in RTK_QUALITIES \
+                and self._non_rtk_from_s is None:
+            self._non_rtk_from_s, self._non_rtk_quality = utc_s, epoch.fix_quality
         sigma = _gst_sigma_m(epoch)
         if sigma is not None:
             self._sigmas_m.append(sigma)
@@ -167,6 +181,13 @@ class ProfileChooser:
             return self._chosen(RTK_PROFILE if sigma <= RTK_SIGMA_M else FALLBACK_PROFILE, "gst",
                                 f"GST σ {sigma:.3f} m (median of {len(self._sigmas_m)}): "
                                 f"{grade} (≤ {RTK_SIGMA_M:g} m)")
+        if self._non_rtk_from_s is not None:
+            told_s = (epoch.utc_time_s - self._non_rtk_from_s) % SECONDS_PER_DAY
+            if told_s >= NON_RTK_S:
+                return self._chosen(FALLBACK_PROFILE, "fix-quality",
+                                    f"GGA fix quality {self._non_rtk_quality} for {told_s:.1f} s: "
+                                    "the receiver has no RTK fix")
+            return None  # waiting for the receiver to say RTK, or for NON_RTK_S
         if len(self._intervals) >= RATE_INTERVALS:
             interval_s = statistics.median(self._intervals)
             if interval_s > 1.0 / MIN_NOISE_RATE_HZ + EVEN_SPACING_S:

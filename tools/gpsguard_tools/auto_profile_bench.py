@@ -26,10 +26,12 @@ CASES = (("hdd-like", 20.0), ("hdd-like", 10.0), ("hdd-like", 5.0), ("consumer",
 """(profile, NMEA rate Hz): the hdd-like logger's 100 Hz fixes decimated as the bench does."""
 
 
-def drive_nmea(drive: Drive, rate_hz: float, quality: int = 1, minute_decimals: int = 6,
-               extra: Callable[[datetime], str] | None = None, seconds: float = 40.0) -> bytes:
+def drive_nmea(drive: Drive, rate_hz: float, quality: int | None = None,
+               minute_decimals: int = 6, extra: Callable[[datetime], str] | None = None,
+               seconds: float = 40.0) -> bytes:
     """The drive's first ``seconds`` of fixes at ``rate_hz`` as GGA (fix ``quality``) + RMC,
-    then ``extra(utc)`` (a GST) per epoch."""
+    then ``extra(utc)`` (a GST) per epoch; ``quality`` None: RMC alone (a receiver that says
+    nothing of its fix's quality)."""
     t = drive.gps_t_s
     phase = (t - t[0]) * rate_hz
     keep = np.flatnonzero((np.abs(phase - np.round(phase)) < 1e-3) & (t - t[0] <= seconds))
@@ -37,8 +39,9 @@ def drive_nmea(drive: Drive, rate_hz: float, quality: int = 1, minute_decimals: 
     for i in keep:
         utc = datetime.fromtimestamp(float(t[i]), tz=UTC)
         lat, lon = float(drive.lat_deg[i]), float(drive.lon_deg[i])
-        lines.append(format_gga(utc, lat, lon, quality=quality, minute_decimals=minute_decimals)
-                     + format_rmc(utc, lat, lon, 10.0, 0.0, minute_decimals=minute_decimals)
+        gga = "" if quality is None else format_gga(utc, lat, lon, quality=quality,
+                                                      minute_decimals=minute_decimals)
+        lines.append(gga + format_rmc(utc, lat, lon, 10.0, 0.0, minute_decimals=minute_decimals)
                      + (extra(utc) if extra is not None else ""))
     return "".join(lines).encode()
 

@@ -372,6 +372,9 @@ def run_events(out: Path, speed: float, config_text: ConfigText, events: Iterabl
              "gps_source": daemon.gps.stats,
              "nmea_epochs": daemon.nmea.stats.epochs,
              "judged_fixes": daemon.pipeline.judged_fixes,
+             "auto_profile": None if daemon.profile is None else {
+                 "chosen": daemon.profile.choice.as_dict() if daemon.profile.choice else None,
+                 "waiting_epochs": daemon.profile.waiting_epochs},
              "nmea_bad": dict(daemon.nmea.stats.bad_by_kind),
              "nmea_garbage_bytes": daemon.nmea.stats.garbage_bytes}
     return ScenarioResult(outcomes, false_alarms, capture, start_s, facts)

@@ -31,20 +31,52 @@ import can
 from gpsguard.frames import FrameCodec
 from gpsguard.runtime.clock import Clock
 from gpsguard_tools.drive import Drive
-from gpsguard_tools.nmea_writer import format_gga, format_rmc
+from gpsguard_tools.nmea_writer import format_gga, format_gst, format_rmc
 from gpsguard_tools.replay_track import NMEA_RESOLUTION_S, GpsTrack
 from gpsguard_tools.replay_track import gps_track as gps_track
 
 
+@dataclass(frozen=True)
+class ReceiverOutput:
+    """What the drive's receiver says of its own fixes: GGA's fix quality, and GST's σ."""
+
+    fix_quality: int = 1
+    """1: a GPS fix (SPS); 4: RTK fixed."""
+    sigma_m: float | None = None
+    """Its σ of latitude and longitude (m) in a GST after each GGA; None: no GST."""
+
+
+CONSUMER_RECEIVER = ReceiverOutput()
+RTK_ALT_SIGMA_FACTOR = 2.0
+"""An RTK receiver's vertical σ against its horizontal one (GST's altitude field)."""
+
+
+def receiver_output(drive: Drive) -> ReceiverOutput:
+    """How the drive's receiver reports itself. A synthetic RTK drive (``hdd-like``) is
+    written as an RTK receiver writes it: fix quality 4 and a GST with its noise's σ; any
+    other drive (a consumer receiver, a recording that does not say) as a plain GPS fix,
+    quality 1 without GST, so that ``detector.profile = "auto"`` never takes it for RTK."""
+    gps = drive.metadata.get("sensor_errors", {}).get("gps", {})
+    sigma = gps.get("white_sigma_m") if isinstance(gps, dict) else None
+    if isinstance(gps, dict) and gps.get("profile") == "hdd-like" and isinstance(
+            sigma, int | float) and math.isfinite(sigma) and sigma >= 0.0:
+        return ReceiverOutput(4, float(sigma))
+    return CONSUMER_RECEIVER
+
+
 def nmea_epoch(t_unix_s: float, lat: float, lon: float, speed_mps: float, course_deg: float,
-               talker: str = "GP") -> bytes:
-    """GGA then RMC, as a receiver sends an epoch, stamped ``t_unix_s`` to the nearest 10 ms.
+               talker: str = "GP", receiver: ReceiverOutput = CONSUMER_RECEIVER) -> bytes:
+    """GGA (then GST, if the receiver gives its σ) then RMC, as a receiver sends an epoch,
+    stamped ``t_unix_s`` to the nearest 10 ms.
 
     A speed that is not finite (unknown) leaves RMC's speed field empty.
     """
     utc = datetime.fromtimestamp(round(t_unix_s / NMEA_RESOLUTION_S) * NMEA_RESOLUTION_S, tz=UTC)
     speed = speed_mps if math.isfinite(speed_mps) else None
-    return (format_gga(utc, lat, lon, talker=talker)
+    sigma = receiver.sigma_m
+    gst = "" if sigma is None else format_gst(utc, sigma, sigma, RTK_ALT_SIGMA_FACTOR * sigma,
+                                              talker=talker)
+    return (format_gga(utc, lat, lon, talker=talker, quality=receiver.fix_quality) + gst
             + format_rmc(utc, lat, lon, speed, course_deg, talker=talker)).encode("ascii")
 
 
@@ -66,12 +98,15 @@ def drive_events(drive: Drive, track: GpsTrack, codec: FrameCodec) -> Iterator[E
         for t, w in zip(drive.yaw_t_s, drive.yaw_rate_dps_cw, strict=True):
             yield Event(float(t), 1, "can", codec.yaw_rate_frame(-float(w)))
 
+    receiver = receiver_output(drive)
+
     def fixes() -> Iterator[Event]:
         for i in range(track.t_s.size):
             t = float(track.t_s[i])
             yield Event(t, 2, "nmea", nmea_epoch(t, float(track.lat_deg[i]), float(track.lon_deg[i]),
                                                  float(track.speed_mps[i]),
-                                                 float(track.course_deg[i])))
+                                                 float(track.course_deg[i]),
+                                                 receiver=receiver))
 
     return heapq.merge(speeds(), yaws(), fixes())
 
