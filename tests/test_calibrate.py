@@ -71,3 +71,38 @@ def test_calibration_on_a_loggers_jittered_1_hz_fixes_says_how_many_it_compared(
                         f" {compared} compared")
         assert compared >= read - 3  # the anchor, the first fix judged against it, the end
     assert json.loads(out.read_text())["predictors"]["mlp"]["epochs_used"] >= 2 * (180 - 3)
+
+
+def test_calibrate_prints_and_records_the_false_alarm_rate_it_predicts(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    hdd.write_drive(synthesize_drive(43, 3.0, "consumer"), tmp_path / "drives" / "s43")
+    thresholds = {}
+    for target in (1.0, 0.1):
+        out = tmp_path / f"cal-{target}.json"
+        assert main(["calibrate", str(tmp_path / "drives"), "--out", str(out), "--quiet",
+                     "--target-per-hour", str(target)]) == 0
+        printed = capsys.readouterr().out
+        document = json.loads(out.read_text())
+        predictions = document["metadata"]["false_alarms"]["mlp"]
+        section = document["predictors"]["mlp"]
+        assert "false_alarms" not in section  # the detector's section holds only its own
+        for key in ("displacement_threshold_m", "speed_threshold_mps"):
+            p = predictions[key]
+            assert p["threshold"] == section[key]
+            assert p["target_per_hour"] == target
+            assert 0 < p["predicted_per_hour"] <= target
+            assert p["minutes_driven"] == pytest.approx(3.0, abs=0.1)
+            assert p["minutes_needed"] >= p["minutes_driven"] * 0.999
+            assert f"mlp {key} {section[key]:.3f}: predicts " in printed
+        thresholds[target] = section["displacement_threshold_m"]
+    # a rarer false alarm is bought with a higher threshold
+    assert thresholds[0.1] > thresholds[1.0]
+
+
+def test_a_target_rate_that_is_not_positive_is_refused(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main(["calibrate", str(tmp_path), "--out", str(tmp_path / "c.json"),
+              "--target-per-hour", "0"])
+    assert exit_.value.code == 2
+    assert "must be a positive number, got '0'" in capsys.readouterr().err

@@ -1,12 +1,14 @@
 """Calibration: static thresholds and the adaptive detector's starting state, from clean drives.
 
 The paper sets each static threshold to the largest error seen on clean data. That fits
-the calibration drives themselves: the next clean drive exceeds it somewhere, and each
-excess is a false alarm. So the thresholds get a margin measured by leave-one-session-out:
-for each calibration session, how far its largest error exceeds the largest error of the
-*other* sessions. The margin is 10 % above the worst such ratio, and never below 1.2:
-
-    threshold = max(1.2, 1.1 · max_i(max_err_i / max_{j≠i} max_err_j)) · max_err
+the calibration drives themselves, but a few minutes of driving see a low estimate of the
+largest error of the next hour, and each excess is a false alarm. So each static threshold
+(displacement, speed, standstill offset, standstill motion) is set from the tail of its
+clean errors instead, where the rate of clusters above it is the target false-alarm rate
+per hour of driving with the upper confidence bounds of the tail fit in the number of
+clusters seen (``tail_bound``): few minutes, a high threshold; more, one closer to the
+fitted tail's. The fit's predicted rate and the minutes a tight bound would need go into
+the calibration file's ``metadata`` (not read by the detector).
 
 μ0, σ0 and n0 come from feeding every clean displacement error through Algorithm 1's own
 recursion from an empty state (n0 is the number of epochs used).
@@ -50,9 +52,18 @@ from gpsguard_tools.prepare import (
     monitor_verdicts,
     predict_bodies,
 )
+from gpsguard_tools.tail_bound import TailFit, fit_tail
 
 MIN_MARGIN = 1.2
 MARGIN_SAFETY = 1.1
+"""The leave-one-session-out margin of ``step_revert_s`` and the consistency limits."""
+TARGET_PER_HOUR = 1.0
+"""Default false alarms per hour of driving each static threshold is set for."""
+STATIC_THRESHOLDS = (("displacement_threshold_m", "displacement_m"),
+                     ("speed_threshold_mps", "speed_mps"),
+                     ("standstill_threshold_m", "standstill_offset_m"),
+                     ("standstill_motion_threshold_m", "standstill_motion_m"))
+"""Each static threshold and the ``CleanErrors`` field it bounds."""
 EPSILON_SIGMAS = 5.0
 STEP_SEARCH_S = 10.0
 """Longest jump-back looked for: a step that stays longer is an offset for the horizons."""
@@ -254,14 +265,16 @@ def loso_margin(per_session_max: Sequence[float]) -> float:
 
 
 def calibrate(errors: Sequence[CleanErrors], predictor: Predictor,
-              receiver_errors: bool = True) -> dict[str, Any]:
+              receiver_errors: bool = True,
+              target_per_hour: float = TARGET_PER_HOUR) -> dict[str, Any]:
     """The calibration section for one predictor, thresholds without the position steps
     that jump back (the module docstring). ``receiver_errors`` False (a cm-level receiver,
-    ``reference_baseline_m`` 0): no steps are looked for, the thresholds cover everything."""
+    ``reference_baseline_m`` 0): no steps are looked for, the thresholds cover everything.
+    ``section["false_alarms"]``: per static threshold, what ``false_alarm_prediction`` says."""
     steps: list[list[list[int]]] = [[] for _ in errors]
     for _ in range(STEP_ITERATIONS if receiver_errors else 1):
         section = _thresholds([_without_steps(e, s) for e, s in zip(errors, steps, strict=True)],
-                              predictor)
+                              predictor, target_per_hour)
         cal = calibration_from_section(section)
         if not receiver_errors:
             break
@@ -285,48 +298,70 @@ def calibration_from_section(section: dict[str, Any]) -> Calibration:
     return calibration_from_dict(section, "calibration")
 
 
-def _thresholds(errors: Sequence[CleanErrors], predictor: Predictor) -> dict[str, Any]:
+def driving_hours(errors: Sequence[CleanErrors]) -> float:
+    """Hours of driving the errors were judged over (each session's span of verdicts)."""
+    return sum(float(e.t_s[-1] - e.t_s[0]) for e in errors if e.t_s.size > 1) / 3600.0
+
+
+def false_alarm_prediction(fit: TailFit, threshold: float, target_per_hour: float
+                           ) -> dict[str, float]:
+    """What the calibration predicts of one threshold (per hour of driving)."""
+    return {"threshold": threshold, "predicted_per_hour": fit.rate_per_hour(threshold),
+            "target_per_hour": target_per_hour, "minutes_driven": 60.0 * fit.hours,
+            "minutes_needed": fit.minutes_needed(target_per_hour),
+            "largest_seen": fit.largest, "clusters": fit.clusters, "tail_base": fit.base,
+            "tail_mean_excess": fit.mean_excess, "extremal_index": fit.theta}
+
+
+def _thresholds(errors: Sequence[CleanErrors], predictor: Predictor,
+                target_per_hour: float) -> dict[str, Any]:
     disp = np.concatenate([e.displacement_m for e in errors])
     if disp.size < 2:
         raise BadInputError(f"{', '.join(e.session for e in errors)}: calibration needs at "
                             "least two compared epochs of clean driving")
-    disp_max = [float(e.displacement_m.max()) for e in errors if e.displacement_m.size]
-    speed_max = [float(e.speed_mps.max()) for e in errors if e.speed_mps.size]
-    still_max = [float(e.standstill_offset_m.max()) for e in errors
-                 if e.standstill_offset_m.size and e.standstill_offset_m.max() > 0.0]
-    margin_d, margin_s = loso_margin(disp_max), loso_margin(speed_max)
-    margin_still = loso_margin(still_max)
-    moved_max = [float(e.standstill_motion_m.max()) for e in errors
-                 if e.standstill_motion_m.size and e.standstill_motion_m.max() > 0.0]
-    margin_moved = loso_margin(moved_max)
+    hours = driving_hours(errors)
+    thresholds: dict[str, float] = {}
+    predictions: dict[str, dict[str, float]] = {}
+    largest: dict[str, float | None] = {}
+    for key, attribute in STATIC_THRESHOLDS:
+        values = [getattr(e, attribute) for e in errors]
+        seen = [float(v.max()) for v in values if v.size and v.max() > 0.0]
+        largest[attribute] = max(seen) if seen else None
+        fit = fit_tail(values, hours)
+        if fit is not None:
+            thresholds[key] = fit.threshold(target_per_hour)
+            predictions[key] = false_alarm_prediction(fit, thresholds[key], target_per_hour)
+        elif seen:  # one positive error: nothing to fit, the paper's rule
+            thresholds[key] = max(seen)
+        elif key in ("displacement_threshold_m", "speed_threshold_mps"):
+            raise BadInputError(f"{', '.join(e.session for e in errors)}: every clean "
+                                f"{attribute} is 0: nothing to calibrate from")
     dbscan = AdaptiveDbscan(0.0, 0.0, 0, EPSILON_SIGMAS)
     for x in disp:
         dbscan.learn(float(x))
     n, mu, sigma = dbscan.state()
     cal = Calibration(
-        displacement_threshold_m=margin_d * max(disp_max),
-        speed_threshold_mps=margin_s * max(speed_max),
+        displacement_threshold_m=thresholds["displacement_threshold_m"],
+        speed_threshold_mps=thresholds["speed_threshold_mps"],
         mu0_m=mu, sigma0_m=sigma, n0=n, epsilon_sigmas=EPSILON_SIGMAS,
-        standstill_threshold_m=margin_still * max(still_max) if still_max else math.inf,
-        standstill_motion_threshold_m=margin_moved * max(moved_max) if moved_max else math.inf)
+        standstill_threshold_m=thresholds.get("standstill_threshold_m", math.inf),
+        standstill_motion_threshold_m=thresholds.get("standstill_motion_threshold_m", math.inf))
+    disp_max = [float(e.displacement_m.max()) for e in errors if e.displacement_m.size]
     return {
         **{k: v for k, v in cal.__dict__.items()
            if math.isfinite(v) and k not in ("step_revert_s", "reference_baseline_m",
                                              "reference_noise_m", "reference_wander_m2_s")},
         "predictor_identity": getattr(predictor, "identity", predictor.name),
-        "max_displacement_error_m": max(disp_max),
-        "max_speed_error_mps": max(speed_max),
-        "margin_displacement": margin_d,
-        "margin_speed": margin_s,
-        "max_standstill_offset_m": max(still_max) if still_max else None,
-        "margin_standstill": margin_still,
-        "max_standstill_motion_m": max(moved_max) if moved_max else None,
-        "margin_standstill_motion": margin_moved,
+        "max_displacement_error_m": largest["displacement_m"],
+        "max_speed_error_mps": largest["speed_mps"],
+        "max_standstill_offset_m": largest["standstill_offset_m"],
+        "max_standstill_motion_m": largest["standstill_motion_m"],
         "per_session_max_displacement_m": dict(zip([e.session for e in errors], disp_max,
                                                    strict=True)),
         "p99_displacement_error_m": float(np.percentile(disp, 99)),
         "p999_displacement_error_m": float(np.percentile(disp, 99.9)),
         "epochs_used": int(disp.size),
+        "false_alarms": predictions,
     }
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 from gpsguard.artifacts import bundled_path, load_model, save_calibration
 from gpsguard.core.predictor import DeadReckoningPredictor, Predictor
 from gpsguard_tools.calibrate import (
+    TARGET_PER_HOUR,
     calibrate,
     clean_errors,
     consistency,
@@ -27,7 +28,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", type=Path, default=None,
                         help="MLP model (.npz); default: the bundled model")
     parser.add_argument("--out", type=Path, required=True, help="calibration file to write")
+    parser.add_argument("--target-per-hour", type=_positive, default=TARGET_PER_HOUR,
+                        help="false alarms per hour of driving each static threshold is set "
+                             f"for (default {TARGET_PER_HOUR:g})")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not value > 0 or not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
+def print_false_alarms(name: str, predictions: dict[str, dict[str, float]]) -> None:
+    """Per static threshold: the rate the calibration predicts, the minutes it would need."""
+    for key, p in predictions.items():
+        needed = p["minutes_needed"]
+        print(f"  {name} {key} {p['threshold']:.3f}: predicts {p['predicted_per_hour']:.2g} "
+              f"false alarms per hour (at most {p['target_per_hour']:g} at 95 % confidence, "
+              f"from {p['clusters']:.0f} independent exceedances in "
+              f"{p['minutes_driven']:.1f} min); "
+              + ("the bound is within 10 % of the fitted tail's threshold"
+                 if needed <= p["minutes_driven"] * 1.001 else
+                 f"{needed:.3g} min of driving would bring it within 10 % of the fitted "
+                 "tail's threshold"))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -38,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     model_path = args.model or bundled_path("model.npz")
     predictors: list[Predictor] = [load_model(model_path), DeadReckoningPredictor()]
     sections = {}
+    predictions = {}
     errors_by_name = {}
     with bar(len(drives) * len(predictors), "calibrating", "drive", args.quiet) as progress:
         for predictor in predictors:
@@ -52,7 +81,9 @@ def run(args: argparse.Namespace) -> int:
                 for c in counts:
                     print(c.summary("compared"))
                 refuse_sessions(counts, "compared")
-            sections[predictor.name] = calibrate(errors, predictor, baseline > 0)
+            sections[predictor.name] = calibrate(errors, predictor, baseline > 0,
+                                                 args.target_per_hour)
+            predictions[predictor.name] = sections[predictor.name].pop("false_alarms")
             if baseline > 0:
                 sections[predictor.name]["reference_baseline_m"] = baseline
                 sections[predictor.name]["reference_noise_m"] = receiver[0]
@@ -72,17 +103,18 @@ def run(args: argparse.Namespace) -> int:
         "model": str(model_path.name),
         "gps_noise_m": noise,
         "predictors": sections,
+        "metadata": {"false_alarms": predictions},
     }
     save_calibration(document, args.out)
     for name, section in sections.items():
         print(f"{name}: {section['epochs_used']} epochs from {len(drives)} sessions; "
               f"displacement threshold {section['displacement_threshold_m']:.3f} m "
-              f"(largest clean error {section['max_displacement_error_m']:.3f} m × margin "
-              f"{section['margin_displacement']:.2f}), speed threshold "
+              f"(largest clean error {section['max_displacement_error_m']:.3f} m), speed threshold "
               f"{section['speed_threshold_mps']:.2f} m/s; mu0 {section['mu0_m']:.4f} m, "
               f"sigma0 {section['sigma0_m']:.4f} m, n0 {section['n0']}"
               + (f"; {section['steps_found']} position steps jumped back within "
                  f"{section['step_revert_s']:.1f} s" if "step_revert_s" in section else ""))
+        print_false_alarms(name, predictions[name])
         c = section["consistency"]
         print(f"  consistency: gps noise {c['gps_noise_m']:.3f} m, {100 * c['distance_sigma']:.2f}"
               f" % of distance, residual yaw bias {math.degrees(c['bias_sigma_rps']):.4f} deg/s, "
