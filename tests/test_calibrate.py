@@ -83,17 +83,19 @@ def test_calibrate_prints_and_records_the_false_alarm_rate_it_predicts(
                      "--target-per-hour", str(target)]) == 0
         printed = capsys.readouterr().out
         document = json.loads(out.read_text())
+        assert document["metadata"]["target_per_hour"] == target
         predictions = document["metadata"]["false_alarms"]["mlp"]
         section = document["predictors"]["mlp"]
         assert "false_alarms" not in section  # the detector's section holds only its own
         for key in ("displacement_threshold_m", "speed_threshold_mps"):
             p = predictions[key]
             assert p["threshold"] == section[key]
-            assert p["target_per_hour"] == target
-            assert 0 < p["predicted_per_hour"] <= target
+            # four static thresholds, any of which alarms: a quarter of the target each
+            assert p["share_per_hour"] == target / 4
+            assert 0 < p["predicted_per_hour"] <= target / 4
             assert p["minutes_driven"] == pytest.approx(3.0, abs=0.1)
             assert p["minutes_needed"] >= p["minutes_driven"] * 0.999
-            assert f"mlp {key} {section[key]:.3f}: predicts " in printed
+            assert f"    {key} {section[key]:.3f}: predicts " in printed
         thresholds[target] = section["displacement_threshold_m"]
     # a rarer false alarm is bought with a higher threshold
     assert thresholds[0.1] > thresholds[1.0]

@@ -6,7 +6,8 @@ largest error of the next hour, and each excess is a false alarm. So each static
 (displacement, speed, standstill offset, standstill motion) is set from the tail of its
 clean errors instead, where the rate of clusters above it is the target false-alarm rate
 per hour of driving with the upper confidence bounds of the tail fit in the number of
-clusters seen (``tail_bound``): few minutes, a high threshold; more, one closer to the
+clusters seen (``tail_bound``); each of the four gets a quarter of the target, as any
+of them raises an alarm. Few minutes, a high threshold; more, one closer to the
 fitted tail's. The fit's predicted rate and the minutes a tight bound would need go into
 the calibration file's ``metadata`` (not read by the detector).
 
@@ -303,12 +304,12 @@ def driving_hours(errors: Sequence[CleanErrors]) -> float:
     return sum(float(e.t_s[-1] - e.t_s[0]) for e in errors if e.t_s.size > 1) / 3600.0
 
 
-def false_alarm_prediction(fit: TailFit, threshold: float, target_per_hour: float
+def false_alarm_prediction(fit: TailFit, threshold: float, share_per_hour: float
                            ) -> dict[str, float]:
-    """What the calibration predicts of one threshold (per hour of driving)."""
+    """What the calibration predicts of one threshold set for ``share_per_hour``."""
     return {"threshold": threshold, "predicted_per_hour": fit.rate_per_hour(threshold),
-            "target_per_hour": target_per_hour, "minutes_driven": 60.0 * fit.hours,
-            "minutes_needed": fit.minutes_needed(target_per_hour),
+            "share_per_hour": share_per_hour, "minutes_driven": 60.0 * fit.hours,
+            "minutes_needed": fit.minutes_needed(share_per_hour),
             "largest_seen": fit.largest, "clusters": fit.clusters, "tail_base": fit.base,
             "tail_mean_excess": fit.mean_excess, "extremal_index": fit.theta}
 
@@ -320,6 +321,8 @@ def _thresholds(errors: Sequence[CleanErrors], predictor: Predictor,
         raise BadInputError(f"{', '.join(e.session for e in errors)}: calibration needs at "
                             "least two compared epochs of clean driving")
     hours = driving_hours(errors)
+    # any of them raises an alarm: each gets an equal share of the target (their sum bounds it)
+    share = target_per_hour / len(STATIC_THRESHOLDS)
     thresholds: dict[str, float] = {}
     predictions: dict[str, dict[str, float]] = {}
     largest: dict[str, float | None] = {}
@@ -329,8 +332,8 @@ def _thresholds(errors: Sequence[CleanErrors], predictor: Predictor,
         largest[attribute] = max(seen) if seen else None
         fit = fit_tail(values, hours)
         if fit is not None:
-            thresholds[key] = fit.threshold(target_per_hour)
-            predictions[key] = false_alarm_prediction(fit, thresholds[key], target_per_hour)
+            thresholds[key] = fit.threshold(share)
+            predictions[key] = false_alarm_prediction(fit, thresholds[key], share)
         elif seen:  # one positive error: nothing to fit, the paper's rule
             thresholds[key] = max(seen)
         elif key in ("displacement_threshold_m", "speed_threshold_mps"):

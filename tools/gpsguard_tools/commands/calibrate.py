@@ -44,14 +44,17 @@ def _positive(text: str) -> float:
     return value
 
 
-def print_false_alarms(name: str, predictions: dict[str, dict[str, float]]) -> None:
+def print_false_alarms(name: str, predictions: dict[str, dict[str, float]],
+                       target_per_hour: float) -> None:
     """Per static threshold: the rate the calibration predicts, the minutes it would need."""
+    total = sum(p["predicted_per_hour"] for p in predictions.values())
+    print(f"  {name} static thresholds: predict {total:.2g} false alarms per hour together "
+          f"(target {target_per_hour:g})")
     for key, p in predictions.items():
         needed = p["minutes_needed"]
-        print(f"  {name} {key} {p['threshold']:.3f}: predicts {p['predicted_per_hour']:.2g} "
-              f"false alarms per hour (at most {p['target_per_hour']:g} at 95 % confidence, "
-              f"from {p['clusters']:.0f} independent exceedances in "
-              f"{p['minutes_driven']:.1f} min); "
+        print(f"    {key} {p['threshold']:.3f}: predicts {p['predicted_per_hour']:.2g} per "
+              f"hour (at most its share {p['share_per_hour']:.2g} at 95 % confidence, from "
+              f"{p['clusters']:.0f} independent exceedances in {p['minutes_driven']:.1f} min); "
               + ("the bound is within 10 % of the fitted tail's threshold"
                  if needed <= p["minutes_driven"] * 1.001 else
                  f"{needed:.3g} min of driving would bring it within 10 % of the fitted "
@@ -103,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         "model": str(model_path.name),
         "gps_noise_m": noise,
         "predictors": sections,
-        "metadata": {"false_alarms": predictions},
+        "metadata": {"false_alarms": predictions, "target_per_hour": args.target_per_hour},
     }
     save_calibration(document, args.out)
     for name, section in sections.items():
@@ -114,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
               f"sigma0 {section['sigma0_m']:.4f} m, n0 {section['n0']}"
               + (f"; {section['steps_found']} position steps jumped back within "
                  f"{section['step_revert_s']:.1f} s" if "step_revert_s" in section else ""))
-        print_false_alarms(name, predictions[name])
+        print_false_alarms(name, predictions[name], args.target_per_hour)
         c = section["consistency"]
         print(f"  consistency: gps noise {c['gps_noise_m']:.3f} m, {100 * c['distance_sigma']:.2f}"
               f" % of distance, residual yaw bias {math.degrees(c['bias_sigma_rps']):.4f} deg/s, "
