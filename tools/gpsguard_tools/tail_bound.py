@@ -34,6 +34,8 @@ CONFIDENCE = 0.95
 CONVERGED_FRACTION = 0.1
 """``minutes_needed``: the driving after which the threshold comes within this fraction of
 the fitted tail's own threshold."""
+MAX_DOUBLINGS = 40
+"""``minutes_needed`` looks this many doublings of the driving seen ahead, then says ∞."""
 
 
 def _chi2_cdf(x: float, dof: float) -> float:
@@ -142,8 +144,12 @@ class TailFit:
         low, high = self.hours, self.hours
         if self.bound_threshold(target_per_hour, high) <= goal:
             return 60.0 * self.hours
-        while self.bound_threshold(target_per_hour, high) > goal:
+        for _ in range(MAX_DOUBLINGS):
+            if self.bound_threshold(target_per_hour, high) <= goal:
+                break
             low, high = high, 2.0 * high
+        else:
+            return math.inf
         for _ in range(40):
             mid = math.sqrt(low * high)
             low, high = (low, mid) if self.bound_threshold(target_per_hour, mid) <= goal \
