@@ -35,7 +35,10 @@ ALLOWED_WRITES = ("/var/lib/gpsguard/", "/var/log/gpsguard/", "/tmp/systemd-priv
 """Where the service may leave files: its state and log folders, its PrivateTmp."""
 WRITABLE_IN_SANDBOX = {"/var/lib/gpsguard", "/var/log/gpsguard", "/tmp", "/var/tmp"}
 """What the service's user may write inside its namespace (/tmp, /var/tmp: its PrivateTmp)."""
-STATUS_LINE = re.compile(r'Status: "(ok|gps_unavailable|can_stale|spoofing: [^"]+)"')
+STATUS_LINE = re.compile(r'Status: "(ok|gps_unavailable|can_stale|spoofing: [^";]+)[:;] '
+                         r'profile hdd-like \(auto\)"')
+"""The shipped config's ``profile = "auto"`` names its choice: the replayed drive is an RTK
+receiver's (GGA quality 4), so hdd-like."""
 
 
 @dataclass(frozen=True)
