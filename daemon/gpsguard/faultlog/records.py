@@ -9,9 +9,10 @@ import math
 import numbers
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from gpsguard.config import CanConfig
+if TYPE_CHECKING:  # a type only: reading a fault log needs no config module
+    from gpsguard.config import CanConfig
 
 
 def encode_record(record: dict[str, Any]) -> bytes:
