@@ -153,5 +153,5 @@ def test_the_command_lists_the_gpsguard_rows_alarms_and_the_time_under_alarm(
     lines = capsys.readouterr().out.splitlines()
     assert lines[-2].endswith(STILL_RAISED)
     assert lines[-1].startswith(f"{len(lines) - 1} alarms on 1 clean drives (0.03 h); longest ")
-    assert clean_alarms_main([str(tmp_path / "missing")]) == 65
+    assert clean_alarms_main([str(tmp_path / "missing")]) == 66
     assert capsys.readouterr().err.strip().endswith("missing: no such folder")

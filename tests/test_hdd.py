@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gpsguard.errors import NoInputError
 from gpsguard_tools.drive import Drive
 from gpsguard_tools.hdd import (
     LATLON_AMBIGUOUS,
@@ -464,7 +465,7 @@ def test_list_sessions_finds_sessions_sorted(tmp_path: Path) -> None:
     assert found == [tmp_path / p for p in ["other/d", "root/a", "root/b", "root/deeper/c"]]
     with pytest.raises(HddFormatError, match="no HDD session"):
         list_sessions([tmp_path / "root" / "not_a_session"])
-    with pytest.raises(HddFormatError, match="no such folder"):
+    with pytest.raises(NoInputError, match="no such folder"):
         list_sessions([tmp_path / "missing"])
 
 
@@ -481,14 +482,17 @@ def test_a_folder_of_links_to_sessions_is_listed_and_a_link_loop_ends(tmp_path: 
     assert list_sessions([picked]) == [picked / "a", picked / "b"]
 
 
-def test_a_bad_session_folder_is_one_line_and_exit_65_not_a_traceback(
+def test_a_bad_session_folder_is_one_line_and_exit_65_or_66_not_a_traceback(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from gpsguard.cli import EX_DATAERR, main
+    from gpsguard.errors import EX_NOINPUT
 
     (tmp_path / "empty").mkdir()
-    for argv in (["calibrate", str(tmp_path / "empty"), "--out", str(tmp_path / "c.json")],
-                 ["evaluate", str(tmp_path / "missing"), "--report-dir", str(tmp_path / "r")]):
-        assert main(argv) == EX_DATAERR
+    for argv, code in (
+            (["calibrate", str(tmp_path / "empty"), "--out", str(tmp_path / "c.json")], EX_DATAERR),
+            (["evaluate", str(tmp_path / "missing"), "--report-dir", str(tmp_path / "r")],
+             EX_NOINPUT)):
+        assert main(argv) == code
         err = capsys.readouterr().err
         assert err.startswith(f"gpsguard {argv[0]}: ") and err.count("\n") == 1, err
         assert "Traceback" not in err

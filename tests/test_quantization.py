@@ -151,7 +151,7 @@ def test_the_command_prints_each_sessions_grid(tmp_path: Path,
     raw, rounded = capsys.readouterr().out.splitlines()
     assert raw.startswith("raw: positions not quantized (on no grid of 1 cm or coarser) [")
     assert rounded.startswith("rounded: positions in steps of 1e-4°: 11.1 m north, ")
-    assert position_steps_main([str(tmp_path / "missing")]) == 65
+    assert position_steps_main([str(tmp_path / "missing")]) == 66
 
 
 def _gps_check_json(path: Path) -> dict[str, Any]:

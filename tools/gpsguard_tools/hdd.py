@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from gpsguard.core.geo import haversine_m
-from gpsguard.errors import BadInputError
+from gpsguard.errors import BadInputError, NoInputError
 from gpsguard_tools.drive import F64, Drive
 
 VARIANTS = ("2017", "2018")
@@ -98,13 +98,14 @@ def list_sessions(paths: Iterable[str | Path]) -> list[Path]:
 
     A folder is a session when it contains ``general/csv``; the search does not descend into a
     session. Symlinked folders are followed (a folder of links to sessions works; a loop is
-    walked once). Returns sorted, de-duplicated paths; raises HddFormatError if none is found.
+    walked once). Returns sorted, de-duplicated paths; raises NoInputError (exit 66) for a path that is
+    not a folder and HddFormatError (65) if no session is found.
     """
     found: set[Path] = set()
     given = [Path(p) for p in paths]
     for root in given:
         if not root.is_dir():
-            raise _error(root, None, "no such folder")
+            raise NoInputError(f"{root}: no such folder")
         seen: set[str] = set()  # folders followed through symlinks: a loop is walked once
         for dirpath, dirnames, _ in os.walk(root, followlinks=True):
             real = os.path.realpath(dirpath)
