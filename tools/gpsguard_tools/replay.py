@@ -44,6 +44,10 @@ class ReceiverOutput:
     """1: a GPS fix (SPS); 4: RTK fixed."""
     sigma_m: float | None = None
     """Its σ of latitude and longitude (m) in a GST after each GGA; None: no GST."""
+    hdop: float = 0.8
+    """GGA's horizontal dilution of precision."""
+    satellites: int = 12
+    """GGA's satellites in use."""
 
 
 CONSUMER_RECEIVER = ReceiverOutput()
@@ -55,12 +59,20 @@ def receiver_output(drive: Drive) -> ReceiverOutput:
     """How the drive's receiver reports itself. A synthetic RTK drive (``hdd-like``) is
     written as an RTK receiver writes it: fix quality 4 and a GST with its noise's σ; any
     other drive (a consumer receiver, a recording that does not say) as a plain GPS fix,
-    quality 1 without GST, so that ``detector.profile = "auto"`` never takes it for RTK."""
+    quality 1 without GST, so that ``detector.profile = "auto"`` never takes it for RTK.
+    A synthetic ``phone`` drive is a phone chipset's: quality 1, its drawn HDOP and satellites
+    in GGA, and no GST (phone chipsets do not send it; docs/synthetic-drives.md)."""
     gps = drive.metadata.get("sensor_errors", {}).get("gps", {})
-    sigma = gps.get("white_sigma_m") if isinstance(gps, dict) else None
-    if isinstance(gps, dict) and gps.get("profile") == "hdd-like" and isinstance(
+    if not isinstance(gps, dict):
+        return CONSUMER_RECEIVER
+    sigma = gps.get("white_sigma_m")
+    if gps.get("profile") == "hdd-like" and isinstance(
             sigma, int | float) and math.isfinite(sigma) and sigma >= 0.0:
         return ReceiverOutput(4, float(sigma))
+    hdop, satellites = gps.get("hdop"), gps.get("satellites")
+    if gps.get("profile") == "phone" and isinstance(hdop, int | float) and math.isfinite(
+            hdop) and hdop > 0.0 and isinstance(satellites, int) and 0 <= satellites <= 99:
+        return ReceiverOutput(1, None, float(hdop), satellites)
     return CONSUMER_RECEIVER
 
 
@@ -76,7 +88,8 @@ def nmea_epoch(t_unix_s: float, lat: float, lon: float, speed_mps: float, course
     sigma = receiver.sigma_m
     gst = "" if sigma is None else format_gst(utc, sigma, sigma, RTK_ALT_SIGMA_FACTOR * sigma,
                                               talker=talker)
-    return (format_gga(utc, lat, lon, talker=talker, quality=receiver.fix_quality) + gst
+    return (format_gga(utc, lat, lon, talker=talker, quality=receiver.fix_quality,
+                       hdop=receiver.hdop, satellites=receiver.satellites) + gst
             + format_rmc(utc, lat, lon, speed, course_deg, talker=talker)).encode("ascii")
 
 

@@ -3,11 +3,15 @@
 ``synthesize_drive(seed, minutes, profile)`` is a pure function of its arguments: the seed feeds
 one ``numpy.random.default_rng``, split into independent child streams for the session start,
 the route, the CAN sensors and the GPS. The route and CAN data of a seed are therefore the same in
-both profiles; only the GPS differs. See docs/synthetic-drives.md for the models and ranges.
+every profile; only the GPS differs, and in the ``phone`` profile also the yaw-rate sensor (a MEMS
+gyro drawn from the same stream in the same order). See docs/synthetic-drives.md for the models
+and ranges. ``as_logged`` turns a drive into what a logger records of it: fix times jittered by
+receive latency, positions rounded to a grid.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -17,11 +21,11 @@ from typing import Any
 import numpy as np
 
 from gpsguard import __version__
-from gpsguard_tools import hdd, sensors
+from gpsguard_tools import hdd, jitter, phone_sensors, sensors
 from gpsguard_tools.drive import F64, Drive
 from gpsguard_tools.vehicle import LONG_STOP_S, TRUTH_RATE_HZ, Interval, Truth, simulate_truth
 
-PROFILES = ("hdd-like", "consumer")
+PROFILES = ("hdd-like", "consumer", "phone")
 GENERATOR = f"gpsguard synth {__version__}"
 START_UNIX_BASE_S = 1491846065.0  # 2017-04-10, as in the HDD release
 START_OFFSET_MAX_S = 90 * 86_400.0
@@ -56,10 +60,13 @@ class _TruthTrack:
 
 
 def _streams(seed: int) -> list[np.random.Generator]:
-    """Independent generators for: start, route, CAN sensors, GPS."""
+    """Independent generators for: start, route, CAN sensors, GPS, the logger's receive times.
+
+    ``spawn`` keys each child by its index, so the first four are those of a four-way split.
+    """
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed}")
-    return np.random.default_rng(seed).spawn(4)
+    return np.random.default_rng(seed).spawn(5)
 
 
 def _draw_start(rng: np.random.Generator) -> _Start:
@@ -76,7 +83,7 @@ def _simulate_truth(seed: int, minutes: float) -> _TruthTrack:
     """The truth behind ``synthesize_drive(seed, minutes, ...)`` (either profile)."""
     if not (math.isfinite(minutes) and minutes > 0.0):
         raise ValueError(f"minutes must be a positive number, got {minutes}")
-    start_rng, route_rng, _, _ = _streams(seed)
+    start_rng, route_rng, *_ = _streams(seed)
     start = _draw_start(start_rng)
     truth = simulate_truth(route_rng, minutes, start.heading_deg)
     lat, lon = sensors.track_lat_lon(truth, start.origin_lat_deg, start.origin_lon_deg)
@@ -94,11 +101,13 @@ def _span(interval: Interval, start_unix_s: float, **extra: Any) -> dict[str, An
     }
 
 
-def _can_streams(rng: np.random.Generator, truth: Truth) -> tuple[list[F64], dict[str, Any]]:
+def _can_streams(rng: np.random.Generator, truth: Truth,
+                 profile: str) -> tuple[list[F64], dict[str, Any]]:
     """[speed_t, speed_kmh, yaw_t, yaw_dps_cw] (times s since start) and their error draws."""
     timing = sensors.draw_can_timing(rng)
     speedometer = sensors.draw_speedometer_errors(rng)
-    yaw = sensors.draw_yaw_rate_errors(rng)
+    yaw = (phone_sensors.draw_mems_yaw_errors(rng) if profile == "phone"
+           else sensors.draw_yaw_rate_errors(rng))
     duration_s = float(truth.t_s[-1])
     speed_t = sensors.can_sample_times(rng, duration_s, timing.speed_phase_s, timing)
     yaw_t = sensors.can_sample_times(rng, duration_s, timing.yaw_phase_s, timing)
@@ -112,6 +121,8 @@ def _can_streams(rng: np.random.Generator, truth: Truth) -> tuple[list[F64], dic
 def _gps_stream(rng: np.random.Generator, track: _TruthTrack, profile: str,
                 minutes: float) -> tuple[list[F64], dict[str, Any]]:
     """[unix times, lat, lon] of the fixes and the GPS error draws and events."""
+    if profile == "phone":
+        return _phone_gps_stream(rng, track)
     errors = sensors.draw_gps_errors(rng, profile)
     truth, start_unix_s = track.truth, track.start.start_unix_s
     index, unix_t = sensors.gps_epochs(track.start.start_cs, len(truth.t_s), errors.rate_hz)
@@ -133,6 +144,19 @@ def _gps_stream(rng: np.random.Generator, track: _TruthTrack, profile: str,
                                 north_m=round(m.north_m, 3)) for m in multipath],
     }
     return [unix_t[keep], lat[keep], lon[keep]], drawn
+
+
+def _phone_gps_stream(rng: np.random.Generator,
+                      track: _TruthTrack) -> tuple[list[F64], dict[str, Any]]:
+    """The ``phone`` profile's fixes: 1 Hz, the receiver's filtered solution, no outage."""
+    errors = phone_sensors.draw_phone_gps_errors(rng)
+    truth = track.truth
+    index, unix_t = sensors.gps_epochs(track.start.start_cs, len(truth.t_s), errors.rate_hz)
+    east, north = phone_sensors.phone_error_m(rng, truth.east_m[index], truth.north_m[index],
+                                              errors)
+    lat, lon = sensors.offset_lat_lon(track.lat_deg[index], track.lon_deg[index], east, north)
+    drawn = {"gps": asdict(errors), "gps_outages": [], "gps_multipath": []}
+    return [unix_t, lat, lon], drawn
 
 
 def _route_metadata(track: _TruthTrack) -> dict[str, Any]:
@@ -158,14 +182,15 @@ def synthesize_drive(seed: int, minutes: float, profile: str = "hdd-like",
     """A synthetic ``minutes``-long drive in HDD units (km/h, deg/s clockwise, degrees, unix s).
 
     Bit-identical for the same (seed, minutes, profile). ``profile`` is "hdd-like" (RTK GPS,
-    100 Hz, cm noise) or "consumer" (10 Hz, metre-level drifting error, multipath, tunnels).
+    100 Hz, cm noise), "consumer" (10 Hz, metre-level drifting error, multipath, tunnels) or
+    "phone" (1 Hz, 3-10 m drifting error smoothed by the receiver's filter, a MEMS gyro).
     Every drawn error parameter and the route summary are in ``drive.metadata``.
     """
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}; expected one of {PROFILES}")
     track = _simulate_truth(seed, minutes)
-    _, _, can_rng, gps_rng = _streams(seed)
-    (speed_t, speed_kmh, yaw_t, yaw_dps), can_drawn = _can_streams(can_rng, track.truth)
+    _, _, can_rng, gps_rng, _ = _streams(seed)
+    (speed_t, speed_kmh, yaw_t, yaw_dps), can_drawn = _can_streams(can_rng, track.truth, profile)
     (gps_t, lat, lon), gps_drawn = _gps_stream(gps_rng, track, profile, minutes)
     start_unix_s = track.start.start_unix_s
     metadata = {
@@ -191,6 +216,27 @@ def synthesize_drive(seed: int, minutes: float, profile: str = "hdd-like",
     )
 
 
+def as_logged(drive: Drive, jitter_max_s: float | None = None,
+              quantum_deg: float | None = None) -> Drive:
+    """The drive as a logger records it: each fix stamped off its epoch by receive latency
+    (``jitter.jitter_fixes``: normal, σ = 0.4 ``jitter_max_s``, clipped to ± ``jitter_max_s``)
+    and latitude/longitude rounded to multiples of ``quantum_deg``; None leaves either as is.
+
+    Seeded by the drive's own seed (its fifth stream), so the same drive is logged the same way.
+    Recorded in ``metadata["receive_times"]`` and ``metadata["position_quantum_deg"]``.
+    """
+    if jitter_max_s is not None:
+        rng = _streams(int(drive.metadata["seed"]))[4]
+        sd_s = jitter_max_s * jitter.JITTER_SD_S / jitter.JITTER_MAX_S
+        drive = jitter.jitter_fixes(drive, rng, sd_s, jitter_max_s)
+    if quantum_deg is not None:
+        drive = dataclasses.replace(
+            drive, lat_deg=phone_sensors.quantize_deg(drive.lat_deg, quantum_deg),
+            lon_deg=phone_sensors.quantize_deg(drive.lon_deg, quantum_deg),
+            metadata={**drive.metadata, "position_quantum_deg": float(quantum_deg)})
+    return drive
+
+
 def session_seed(seed: int, index: int) -> int:
     """Seed of session ``index`` (0-based, < 1000) of a batch: seed * 1000 + index."""
     if not 0 <= index < SESSION_SEED_STRIDE:
@@ -199,13 +245,15 @@ def session_seed(seed: int, index: int) -> int:
 
 
 def synthesize_sessions(out_dir: Path, sessions: int, minutes: float, profile: str, seed: int,
-                        progress: Callable[[int], None] | None = None) -> list[Path]:
+                        progress: Callable[[int], None] | None = None,
+                        jitter_max_s: float | None = None,
+                        quantum_deg: float | None = None) -> list[Path]:
     """Write ``sessions`` drives as HDD sessions ``<out_dir>/<profile>-s<seed>-<i:03d>/``.
 
     Session i is ``synthesize_drive(seed * 1000 + i, minutes, profile)``, so batches with
     different seeds never share a session (at most 1000 sessions per batch). ``progress`` is
-    called after each session with the number of sessions written so far. Returns the session
-    folders in order.
+    called after each session with the number of sessions written so far; ``jitter_max_s`` and
+    ``quantum_deg`` log each drive as ``as_logged`` does. Returns the session folders in order.
     """
     if not 0 <= sessions <= SESSION_SEED_STRIDE:
         raise ValueError(f"sessions must be in 0..{SESSION_SEED_STRIDE}, got {sessions}")
@@ -214,7 +262,8 @@ def synthesize_sessions(out_dir: Path, sessions: int, minutes: float, profile: s
     written = []
     for i in range(sessions):
         session_dir = Path(out_dir) / f"{profile}-s{seed}-{i:03d}"
-        drive = synthesize_drive(session_seed(seed, i), minutes, profile, name=session_dir.name)
+        drive = as_logged(synthesize_drive(session_seed(seed, i), minutes, profile,
+                                           name=session_dir.name), jitter_max_s, quantum_deg)
         hdd.write_drive(drive, session_dir)
         written.append(session_dir)
         if progress is not None:

@@ -19,6 +19,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sensor profile (default hdd-like)")
     parser.add_argument("--seed", type=non_negative_int, default=0,
                         help="batch seed; session i uses seed*1000+i (default 0)")
+    parser.add_argument("--jitter-ms", type=positive_float, default=None,
+                        help="stamp each fix off its epoch by receive latency, at most this many "
+                        "ms (a logger's receive times; default: exact epochs)")
+    parser.add_argument("--quantum-deg", type=positive_float, default=None,
+                        help="round latitude and longitude to multiples of this (e.g. 1e-4: a "
+                        "logger's 4 decimals; default: full precision)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -29,7 +35,13 @@ def run(args: argparse.Namespace) -> int:
         raise CannotCreateError(f"cannot create {args.out}: {exc.strerror or exc}") from None
     with bar(args.sessions, "synthesising", "session", args.quiet) as progress:
         written = synthesize_sessions(args.out, args.sessions, args.minutes, args.profile,
-                                      args.seed, progress=lambda _: progress.update(1))
+                                      args.seed, progress=lambda _: progress.update(1),
+                                      jitter_max_s=_seconds(getattr(args, "jitter_ms", None)),
+                                      quantum_deg=getattr(args, "quantum_deg", None))
     for path in written:
         print(path)
     return 0
+
+
+def _seconds(ms: float | None) -> float | None:
+    return None if ms is None else ms / 1000.0
