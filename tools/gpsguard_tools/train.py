@@ -4,7 +4,10 @@ Windows and targets come from clean drives: each 0.1 s epoch with a GPS fix at b
 gives one window of 10 samples (the predictor inputs) and, as target, the GPS displacement
 over it, rotated into the body frame at the window's start with the heading that the
 runtime reference (``core.reference``) tracks on that drive — so the network learns
-exactly the job it does at run time, heading-reference error included.
+exactly the job it does at run time, heading-reference error included. A receiver slower
+than 10 Hz (a 1 Hz phone) has fixes several windows apart: each window of the span gets its
+dead-reckoning displacement plus an equal share of what the span's dead reckoning misses of
+the GPS displacement, so the network learns the speedometer's and gyro's errors all the same.
 
 Speed: all windows are tensors built once; each epoch draws one permutation, gathers once
 and slices contiguous batches (no DataLoader); fused Adam; single-threaded (faster than a
@@ -33,6 +36,9 @@ BATCH_SIZE = 32
 TRAIN_FRACTION = 0.7
 LEARNING_RATE = 1e-3
 FINAL_LEARNING_RATE = 1e-5
+MAX_SPAN_WINDOWS = 12
+"""Fixes at most this many 0.1 s windows apart give targets (a 1.2 s receiver's period);
+a longer gap (a tunnel) gives none."""
 
 
 @dataclass
@@ -61,11 +67,11 @@ def collect_windows(drives: Sequence[PreparedDrive], limit: int = DEFAULT_SAMPLE
     total = 0
     dr = DeadReckoningPredictor()
     for drive in drives:
-        x, y = _drive_windows(drive, dr)
+        x, y, fixes_used = _drive_windows(drive, dr)
         inputs.append(x)
         targets.append(y)
         names.append(drive.name)
-        counts.append(fix_counts(drive, x.shape[0]))
+        counts.append(fix_counts(drive, fixes_used))
         total += x.shape[0]
         if total >= limit:
             break
@@ -74,28 +80,65 @@ def collect_windows(drives: Sequence[PreparedDrive], limit: int = DEFAULT_SAMPLE
     return TrainingSet(all_x, all_y, names, counts)
 
 
-def _drive_windows(drive: PreparedDrive,
-                   dr: DeadReckoningPredictor) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _drive_windows(drive: PreparedDrive, dr: DeadReckoningPredictor
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """Windows, their targets, and how many fixes gave them."""
     fixes = epoch_fixes(drive, drive.gps_east_m, drive.gps_north_m)
     bodies = predict_bodies(drive, dr)
     monitor = build_monitor(observing_thresholds(), "observing")
     predict_body = replayed(bodies)
-    xs, ys = [], []
+    xs: list[NDArray[np.float64]] = []
+    ys: list[tuple[float, float]] = []
     previous = None
-    for motion, fix in zip(drive.motions, fixes, strict=True):
+    fixes_used = 0
+    span: list[tuple[NDArray[np.float64], float, NDArray[np.float64]]] | None = []
+    """The windows since ``previous``: (features, heading at its start, dead reckoning);
+    None when one of them cannot give a target (no motion, no heading, several windows)."""
+    for motion, fix, body in zip(drive.motions, fixes, bodies, strict=True):
         heading = monitor.reference.heading_rad
         known = monitor.reference.heading_known
         run_epoch(monitor, motion, predict_body, fix)
-        if motion is None:
-            previous = None
+        if motion is None or body is None:
+            previous, span = None, []
             continue
-        if fix is not None and previous is not None and known and motion.n_windows == 1:
+        if span is not None:
+            span = span + [(motion.features[0], heading, body[0])] \
+                if known and motion.n_windows == 1 else None
+        if fix is None:
+            continue
+        if previous is not None and span is not None and len(span) <= MAX_SPAN_WINDOWS:
             de, dn = fix.east_m - previous.east_m, fix.north_m - previous.north_m
-            c, s = math.cos(heading), math.sin(heading)
-            xs.append(motion.features[0])
-            ys.append((c * de + s * dn, -s * de + c * dn))
-        previous = fix
-    return np.asarray(xs).reshape(-1, LAYER_SIZES[0]), np.asarray(ys).reshape(-1, 2)
+            fixes_used += 1
+            for features, target in _span_targets(span, de, dn):
+                xs.append(features)
+                ys.append(target)
+        previous, span = fix, []
+    return (np.asarray(xs).reshape(-1, LAYER_SIZES[0]), np.asarray(ys).reshape(-1, 2),
+            fixes_used)
+
+
+def _span_targets(span: list[tuple[NDArray[np.float64], float, NDArray[np.float64]]],
+                  de: float, dn: float) -> list[tuple[NDArray[np.float64], tuple[float, float]]]:
+    """Each window's body-frame target from the GPS displacement (``de``, ``dn``, m) over the
+    span: its dead reckoning plus an equal share of what the span's dead reckoning misses
+    (in the world frame), so the targets add up to the GPS displacement. One window: the
+    GPS displacement rotated into its body frame, whatever its dead reckoning."""
+    if len(span) == 1:
+        _, heading, _ = span[0]
+        c, s = math.cos(heading), math.sin(heading)
+        return [(span[0][0], (c * de + s * dn, -s * de + c * dn))]
+    miss_e, miss_n = de, dn
+    for _, heading, (bx, by) in span:
+        c, s = math.cos(heading), math.sin(heading)
+        miss_e -= c * bx - s * by
+        miss_n -= s * bx + c * by
+    share_e, share_n = miss_e / len(span), miss_n / len(span)
+    out = []
+    for features, heading, (bx, by) in span:
+        c, s = math.cos(heading), math.sin(heading)
+        out.append((features, (float(bx) + c * share_e + s * share_n,
+                               float(by) - s * share_e + c * share_n)))
+    return out
 
 
 def train_mlp(data: TrainingSet, epochs: int = DEFAULT_EPOCHS, seed: int = 0,
