@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= runs
 
-.PHONY: install demo test test-vcan lint evaluate table2 table2-consumer defaults bench clean
+.PHONY: install demo test test-vcan lint evaluate table2 table2-consumer table2-phone defaults bench clean
 
 install: $(STAMP)
 
@@ -52,6 +52,13 @@ table2-consumer: install
 		--profile consumer --quiet
 	$(BIN)/gpsguard evaluate $(OUT)/table2-consumer/sessions --repeats 5 --seed 0 \
 		--report-dir $(OUT)/table2-consumer/report
+
+# Phone sessions (1 Hz, the receiver's own filter, a MEMS gyro): the bundled phone files.
+table2-phone: install
+	$(BIN)/gpsguard synth --out $(OUT)/table2-phone/sessions --sessions 5 --minutes 20 --seed 0 \
+		--profile phone --quiet
+	$(BIN)/gpsguard evaluate $(OUT)/table2-phone/sessions --repeats 5 --seed 0 \
+		--report-dir $(OUT)/table2-phone/report
 
 # The performance figures of docs/benchmarks.md, measured in one run (about 21 minutes;
 # BENCH_ARGS=--quick for a quick look, BENCH_ARGS="--only core,latency" for some parts).

@@ -51,7 +51,7 @@ def test_version_names_the_package_and_each_bundled_model_and_calibration(
     out = capsys.readouterr().out
     assert done.value.code == 0
     assert out.startswith(f"gpsguard {__version__}\n")
-    for profile in ("hdd-like", "consumer"):
+    for profile in ("hdd-like", "consumer", "phone"):
         model, _ = bundled_artifacts(profile)
         assert f"{profile}: model {load_model(model).identity}" in out
 

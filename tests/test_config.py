@@ -14,7 +14,7 @@ from typing import Any
 import can
 import pytest
 
-from gpsguard.artifacts import bundled_path
+from gpsguard.artifacts import bundled_artifacts, bundled_path
 from gpsguard.config import (
     EX_CONFIG,
     ConfigError,
@@ -89,7 +89,7 @@ def test_example_config_loads_with_the_documented_production_values() -> None:
     assert config.gps.port == "/dev/ttyACM0"
     # the receiver chooses the profile; both bundled profiles are loaded for it
     assert config.detector.profile == "auto"
-    assert set(config.loaded.detectors) == {"hdd-like", "consumer"}
+    assert set(config.loaded.detectors) == {"hdd-like", "consumer", "phone"}
     assert config.loaded.detectors["hdd-like"].model_path == bundled_path("model.npz")
     assert config.loaded.detectors["hdd-like"].calibration_path == bundled_path("calibration.json")
     assert config.log.dir == Path("/var/log/gpsguard")
@@ -363,10 +363,19 @@ def test_auto_is_the_default_and_loads_every_bundled_profile(tmp_path: Path) -> 
     detectors = config.loaded.detectors
     assert {p: (d.model_path.name, d.calibration_path.name) for p, d in detectors.items()} == {
         "hdd-like": ("model.npz", "calibration.json"),
-        "consumer": ("model-consumer.npz", "calibration-consumer.json")}
+        "consumer": ("model-consumer.npz", "calibration-consumer.json"),
+        "phone": ("model-phone.npz", "calibration-phone.json")}
     # until the receiver has chosen, the daemon is built with the noisier profile's files
     assert config.loaded.initial == "consumer"
     assert config.loaded.model is detectors["consumer"].model
+
+
+@pytest.mark.parametrize("profile", ["hdd-like", "consumer", "phone"])
+def test_a_named_profile_loads_its_bundled_files(tmp_path: Path, profile: str) -> None:
+    config = load_config(write_config(tmp_path, MINIMAL + f'[detector]\nprofile = "{profile}"\n'))
+    model, calibration = bundled_artifacts(profile)
+    assert (config.detector.profile, config.detector.auto) == (profile, False)
+    assert (config.detector.model, config.detector.calibration) == (model, calibration)
 
 
 def test_auto_takes_no_files_of_the_users_own(tmp_path: Path) -> None:

@@ -35,10 +35,12 @@ CALIBRATION_FORMAT = "gpsguard-calibration-1"
 BUNDLED_PROFILES: dict[str, tuple[str, str]] = {
     "hdd-like": ("model.npz", "calibration.json"),
     "consumer": ("model-consumer.npz", "calibration-consumer.json"),
+    "phone": ("model-phone.npz", "calibration-phone.json"),
 }
 """Receiver profile → its bundled (model, calibration): ``hdd-like`` for a 100 Hz RTK/DGPS
 logger with cm-level noise, ``consumer`` for a 10 Hz receiver with metre-level wandering
-error and multipath (docs/synthetic-drives.md; ``gpsguard defaults`` makes both)."""
+error and multipath, ``phone`` for a 1 Hz receiver whose own filter lags, with a MEMS gyro
+(docs/synthetic-drives.md; ``gpsguard defaults`` makes all three)."""
 DEFAULT_PROFILE = "hdd-like"
 NPZ_MAGIC = b"PK\x03\x04"
 """A .npz is a zip archive; every zip with entries starts with a local file header."""

@@ -5,6 +5,9 @@
     synth consumer  11 × 20 min, seed 400  → train (200 epochs, seed 0) → model-consumer.npz
     synth consumer   5 × 20 min, seed 300  → calibrate with model-consumer.npz
                                                                         → calibration-consumer.json
+    synth phone     11 × 20 min, seed 600  → train (200 epochs, seed 0) → model-phone.npz
+    synth phone      5 × 20 min, seed 700  → calibrate with model-phone.npz
+                                                                        → calibration-phone.json
 
 Training is deterministic (seeded, single-threaded torch on the CPU), so on the same torch
 build the model comes out bit-for-bit; the evaluation sessions (seeds 0–4) are never used.
@@ -26,6 +29,7 @@ PROFILES = (
     # profile, (training sessions, seed), (calibration sessions, seed)
     ("hdd-like", (11, 100), (5, 200)),
     ("consumer", (11, 400), (5, 300)),
+    ("phone", (11, 600), (5, 700)),
 )
 MINUTES = 20.0
 
