@@ -4,6 +4,7 @@ end over python-can's virtual bus."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import re
 from collections.abc import Callable, Iterator
@@ -20,6 +21,7 @@ from gpsguard.runtime.service import Daemon
 from gpsguard.runtime.state import AdaptiveState, StateStore
 from gpsguard_tools.auto_profile_bench import drive_nmea
 from gpsguard_tools.demo import demo_config_text, run_scenario
+from gpsguard_tools.drive import Drive
 from gpsguard_tools.synth import synthesize_drive
 
 SPEED = 5.0
@@ -36,18 +38,31 @@ def rmc_only(_t_rel_s: float, data: bytes) -> bytes:
 Filter = Callable[[float, bytes], bytes] | None
 
 
+def _ending_with_its_last_fix(drive: Drive) -> Drive:
+    """The drive's CAN streams cut at its last fix (a 1 Hz receiver's comes up to 1 s before
+    the end), so that STATUS never sees the GPS stop while the car drives on."""
+    end_s = float(drive.gps_t_s[-1])
+    speed, yaw = drive.speed_t_s <= end_s, drive.yaw_t_s <= end_s
+    return dataclasses.replace(drive, speed_t_s=drive.speed_t_s[speed],
+                               speed_kmh=drive.speed_kmh[speed], yaw_t_s=drive.yaw_t_s[yaw],
+                               yaw_rate_dps_cw=drive.yaw_rate_dps_cw[yaw])
+
+
 @pytest.mark.parametrize(("profile", "nmea_filter", "rule"), [
     ("consumer", None, "fix-quality"),  # GGA quality 1 (replay.receiver_output)
     ("hdd-like", None, "rtk-quality"),  # GGA quality 4 and a GST
     ("hdd-like", rmc_only, "noise"),
     ("consumer", rmc_only, "noise"),
+    ("phone", None, "rate"),  # 1 Hz, GGA quality 1 and its HDOP
 ])
 def test_auto_judges_a_drive_with_the_profile_its_receiver_shows(
         tmp_path: Path, caplog: pytest.LogCaptureFixture, profile: str, nmea_filter: Filter,
         rule: str) -> None:
     caplog.set_level(logging.INFO, logger="gpsguard")
-    drive = synthesize_drive(SEED, 0.5, profile)
-    result = run_scenario(tmp_path, SPEED, drive, [], nmea_filter, announce=False)
+    drive = _ending_with_its_last_fix(synthesize_drive(SEED, 0.5, profile))
+    # every fix at its recorded time, as its receiver sends it (the phone's 1 Hz included)
+    result = run_scenario(tmp_path, SPEED, drive, [], nmea_filter, announce=False,
+                          gps_rate_hz=None)
     chosen = [r.getMessage() for r in caplog.records if "receiver profile " in r.getMessage()]
     assert len(chosen) == 1, chosen
     assert f"receiver profile {profile} (auto) chosen from " in chosen[0], chosen[0]

@@ -18,9 +18,9 @@ from gpsguard.receiver_profile import (
     ProfileChooser,
     choose_profile,
 )
-from gpsguard_tools.auto_profile_bench import drive_nmea, epochs_of
+from gpsguard_tools.auto_profile_bench import drive_nmea, epochs_of, receiver_nmea
 from gpsguard_tools.nmea_writer import format_gga, format_gst, format_rmc
-from gpsguard_tools.synth import synthesize_drive
+from gpsguard_tools.synth import as_logged, synthesize_drive
 
 GPSD = Path(__file__).parent / "data" / "gpsd"
 SEEDS = (4101, 4102, 4103)
@@ -59,12 +59,35 @@ def test_the_receivers_own_sigma_decides_before_the_noise_of_its_positions() -> 
     assert "2.000 m" in coarse.reason
 
 
-@pytest.mark.parametrize("rate_hz", [1.0, 2.0])
-def test_a_receiver_slower_than_five_hz_is_not_taken_for_rtk(rate_hz: float) -> None:
+@pytest.mark.parametrize("rate_hz, profile", [(1.0, "phone"), (2.0, "consumer")])
+def test_a_receiver_slower_than_five_hz_is_not_taken_for_rtk(rate_hz: float, profile: str) -> None:
     drive = synthesize_drive(SEEDS[1], 1.0, "hdd-like")
     choice = choose_profile(epochs_of(drive_nmea(drive, rate_hz)))
-    assert (choice.profile, choice.rule) == ("consumer", "rate"), choice
+    assert (choice.profile, choice.rule) == (profile, "rate"), choice
     assert f"{rate_hz:g} Hz" in choice.reason
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_a_phone_receiver_is_told_by_its_rate_jittered_and_quantized_or_not(seed: int) -> None:
+    drive = synthesize_drive(seed, 1.0, "phone")
+    for logged in (drive, as_logged(drive, jitter_max_s=0.05, quantum_deg=1e-4)):
+        choice = choose_profile(epochs_of(receiver_nmea(logged)))
+        assert (choice.profile, choice.rule) == ("phone", "rate"), choice
+        assert choice.reason.endswith("Hz fixes, GGA fix quality 1 (no RTK fix): a 1 Hz-class "
+                                      "receiver (slower than 2 Hz)")
+        assert choice.fixes == 6  # NON_RTK_S of 1 Hz fixes
+
+
+def test_a_1_hz_receiver_that_says_rtk_is_hdd_like_not_phone() -> None:
+    drive = synthesize_drive(SEEDS[0], 1.0, "hdd-like")
+    fixed = choose_profile(epochs_of(drive_nmea(drive, 1.0, quality=4)))
+    assert (fixed.profile, fixed.rule) == ("hdd-like", "rtk-quality"), fixed
+    fine = choose_profile(epochs_of(drive_nmea(drive, 1.0,
+                                               extra=lambda u: format_gst(u, 0.02, 0.02, 0.04))))
+    assert (fine.profile, fine.rule) == ("hdd-like", "gst"), fine
+    converging = epochs_of(drive_nmea(drive, 1.0, quality=1, seconds=3.0))
+    choice = choose_profile(converging + epochs_of(drive_nmea(drive, 1.0, quality=4))[4:])
+    assert (choice.profile, choice.rule) == ("hdd-like", "rtk-quality"), choice
 
 
 def test_positions_on_a_coarse_grid_cannot_show_rtk_grade_noise() -> None:
@@ -112,10 +135,10 @@ def test_epochs_without_a_fix_are_counted_but_are_no_evidence() -> None:
 
 
 @pytest.mark.parametrize("name", ["bundg_zeus_9.nmea", "tn204.nmea"])
-def test_the_gpsd_corpus_receivers_are_consumer_grade(name: str) -> None:
-    """Real receivers (a chartplotter, a SiRF-II puck) at 1 Hz with GGA quality 1."""
+def test_the_gpsd_corpus_receivers_are_1_hz_class(name: str) -> None:
+    """Real receivers (a chartplotter, a SiRF-II puck) at 1 Hz with GGA quality 1: phone."""
     choice = choose_profile(epochs_of((GPSD / name).read_bytes()))
-    assert (choice.profile, choice.rule) == ("consumer", "fix-quality"), choice
+    assert (choice.profile, choice.rule) == ("phone", "rate"), choice
 
 
 def test_gps_check_says_what_auto_would_pick_and_why(tmp_path: Path,
@@ -128,8 +151,9 @@ def test_gps_check_says_what_auto_would_pick_and_why(tmp_path: Path,
                     "after 1 valid fixes)"]
     assert cli.main(["gps-check", "--json", str(GPSD / "bundg_zeus_9.nmea")]) == 0
     auto = json.loads(capsys.readouterr().out)["auto_profile"]
-    assert (auto["profile"], auto["rule"], auto["fixes"]) == ("consumer", "fix-quality", 6)
-    assert auto["reason"] == "GGA fix quality 1 for 5.0 s: the receiver has no RTK fix"
+    assert (auto["profile"], auto["rule"], auto["fixes"]) == ("phone", "rate", 6)
+    assert auto["reason"] == ("1 Hz fixes, GGA fix quality 1 (no RTK fix): a 1 Hz-class "
+                              "receiver (slower than 2 Hz)")
 
 
 def test_a_receiver_that_says_its_fix_is_not_rtk_is_consumer_however_quiet_its_positions() -> None:

@@ -30,14 +30,15 @@ def test_the_daemon_reads_every_fix_of_a_jittered_1hz_drive_and_judges_those_eva
     assert not any(result.facts["nmea_bad"].values())
     # each NMEA epoch's UTC is its fix's recorded time (to 10 ms): the daemon places it on
     # the epoch evaluate places the recorded fix on, and judges the same fixes
-    model = load_model(bundled_path("model-consumer.npz"))
+    # a 1 Hz receiver: auto judges it with the phone profile
+    model = load_model(bundled_path("model-phone.npz"))
     prepared = prepare_drive(drive)
-    offline = run_monitor(gpsguard_monitor(bundled_path("calibration-consumer.json"), model),
+    offline = run_monitor(gpsguard_monitor(bundled_path("calibration-phone.json"), model),
                           prepared, predict_bodies(prepared, model),
                           epoch_fixes(prepared, prepared.gps_east_m, prepared.gps_north_m))
     judged = int(offline.decided.sum())
     assert judged >= 0.98 * fixes
     # (detector.profile = "auto" judges nothing until it has chosen: the epochs it waited)
     waited = result.facts["auto_profile"]["waiting_epochs"]
-    assert result.facts["auto_profile"]["chosen"]["profile"] == "consumer" and waited < 10
+    assert result.facts["auto_profile"]["chosen"]["profile"] == "phone" and waited < 10
     assert result.facts["judged_fixes"] == judged - waited

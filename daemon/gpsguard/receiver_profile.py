@@ -4,21 +4,33 @@
 ``DECIDE_WITHIN_S`` seconds of valid fixes, then keeps its choice. The evidence, in order:
 
 1. the receiver says it has an RTK fix (GGA quality 4 fixed, 5 float) → ``hdd-like``;
-2. the receiver gives its own accuracy (GST σ of latitude and longitude): RTK-grade
-   (≤ ``RTK_SIGMA_M``) → ``hdd-like``, coarser → ``consumer``;
-3. the receiver says its fix is not RTK (GGA quality 1-3, 6) for ``NON_RTK_S`` of valid
+2. the receiver gives its own accuracy (GST σ of latitude and longitude) and it is RTK-grade
+   (≤ ``RTK_SIGMA_M``) → ``hdd-like``;
+3. its rate, once ``RATE_INTERVALS`` intervals are seen: one fix every ``PHONE_INTERVAL_S`` or
+   slower (a 1 Hz-class receiver: a phone, a logger's module) → ``phone``. Such a receiver's
+   fixes span five or more of the detector's 0.1 s windows and come out of a filter tuned for
+   walking and driving at 1 Hz, which lags every manoeuvre by about a fix; its profile is the
+   one learnt on that (docs/synthetic-drives.md). A receiver whose GGA says a fix that is not
+   RTK is held to ``NON_RTK_S`` first, as in rule 5, so an RTK receiver still converging at
+   1 Hz can say so;
+4. a GST σ coarser than RTK-grade → ``consumer``;
+5. the receiver says its fix is not RTK (GGA quality 1-3, 6) for ``NON_RTK_S`` of valid
    fixes → ``consumer``: what it says of itself is not overruled by a guess from its noise;
-4. its rate: slower than ``MIN_NOISE_RATE_HZ`` the fix-to-fix noise cannot be told from the
+6. its rate: slower than ``MIN_NOISE_RATE_HZ`` the fix-to-fix noise cannot be told from the
    car's own motion → ``SLOW_RECEIVER_PROFILE``;
-5. a receiver that sends no GGA quality: the noise of its positions. Third differences of
+7. a receiver that sends no GGA quality: the noise of its positions. Third differences of
    consecutive, evenly spaced fixes cancel constant velocity and constant acceleration (a jerk
    of 2 m/s³ leaves 2 mm at 10 Hz), so what remains is the receiver's white position noise;
    RTK-grade, alternating in sign as white noise does, on a grid fine enough to show it →
    ``hdd-like``; otherwise → ``consumer``;
-6. nothing decided after ``DECIDE_WITHIN_S`` s of valid fixes → ``FALLBACK_PROFILE``.
+8. nothing decided after ``DECIDE_WITHIN_S`` s of valid fixes → ``FALLBACK_PROFILE``.
 
 A wrong ``consumer`` on an RTK receiver costs sensitivity; a wrong ``hdd-like`` on a consumer
-receiver costs alarms that never clear: every rule that is unsure says ``consumer``.
+receiver costs alarms that never clear: every rule that is unsure says ``consumer``. Likewise
+``phone`` is the most tolerant profile (its thresholds allow metres of lagging, wandering
+error): a slow receiver gets it even when it is a good one, which costs sensitivity, never
+alarms. HDOP decides nothing: it is the satellites' geometry, the same for a phone and a survey
+receiver under the same sky, not the receiver's grade.
 The noise test sees white noise only, not an error that wanders over minutes: a consumer
 receiver at 5 Hz or more that smooths its positions to centimetres between fixes passes it
 (docs/receivers.md), so it is asked only of a receiver that says nothing of its fix.
@@ -44,8 +56,11 @@ RTK_PROFILE = "hdd-like"
 FALLBACK_PROFILE = "consumer"
 """What a receiver that shows no RTK-grade evidence is judged with: the noisier profile."""
 SLOW_RECEIVER_PROFILE = FALLBACK_PROFILE
-"""A receiver slower than ``MIN_NOISE_RATE_HZ`` (a phone-class 1 Hz receiver would get its
-own profile here)."""
+"""A receiver slower than ``MIN_NOISE_RATE_HZ`` but faster than a phone's (2-5 Hz)."""
+PHONE_PROFILE = "phone"
+PHONE_INTERVAL_S = 0.5
+"""A median fix interval above this (slower than 2 Hz: 1 Hz receivers, with their receive
+jitter and their 1.2 s laggards) is a 1 Hz-class receiver's (rule 3)."""
 RTK_QUALITIES = frozenset({4, 5})
 """GGA quality indicators of an RTK fix (4 fixed, 5 float)."""
 NON_RTK_S = 5.0
@@ -175,27 +190,40 @@ class ProfileChooser:
             return self._chosen(RTK_PROFILE, "rtk-quality",
                                 f"GGA fix quality {epoch.fix_quality} (RTK "
                                 f"{'fixed' if epoch.fix_quality == 4 else 'float'})")
-        if len(self._sigmas_m) >= GST_FIXES:
-            sigma = statistics.median(self._sigmas_m)
-            grade = "RTK-grade" if sigma <= RTK_SIGMA_M else "coarser than RTK"
-            return self._chosen(RTK_PROFILE if sigma <= RTK_SIGMA_M else FALLBACK_PROFILE, "gst",
-                                f"GST σ {sigma:.3f} m (median of {len(self._sigmas_m)}): "
-                                f"{grade} (≤ {RTK_SIGMA_M:g} m)")
-        if self._non_rtk_from_s is not None:
-            told_s = (epoch.utc_time_s - self._non_rtk_from_s) % SECONDS_PER_DAY
-            if told_s >= NON_RTK_S:
-                return self._chosen(FALLBACK_PROFILE, "fix-quality",
-                                    f"GGA fix quality {self._non_rtk_quality} for {told_s:.1f} s: "
-                                    "the receiver has no RTK fix")
+        sigma = statistics.median(self._sigmas_m) if len(self._sigmas_m) >= GST_FIXES else None
+        gst = None if sigma is None else f"GST σ {sigma:.3f} m (median of {len(self._sigmas_m)})"
+        if sigma is not None and sigma <= RTK_SIGMA_M:
+            return self._chosen(RTK_PROFILE, "gst", f"{gst}: RTK-grade (≤ {RTK_SIGMA_M:g} m)")
+        told_s = None if self._non_rtk_from_s is None else \
+            (epoch.utc_time_s - self._non_rtk_from_s) % SECONDS_PER_DAY
+        if told_s is not None and told_s < NON_RTK_S:
             return None  # waiting for the receiver to say RTK, or for NON_RTK_S
-        if len(self._intervals) >= RATE_INTERVALS:
-            interval_s = statistics.median(self._intervals)
-            if interval_s > 1.0 / MIN_NOISE_RATE_HZ + EVEN_SPACING_S:
-                return self._chosen(SLOW_RECEIVER_PROFILE, "rate",
-                                    f"{1.0 / interval_s:.3g} Hz fixes, no RTK fix quality: "
-                                    f"slower than {MIN_NOISE_RATE_HZ:g} Hz")
+        interval_s = statistics.median(self._intervals) \
+            if len(self._intervals) >= RATE_INTERVALS else None
+        if interval_s is not None and interval_s > PHONE_INTERVAL_S + EVEN_SPACING_S:
+            said = "no GGA fix quality" if told_s is None else \
+                f"GGA fix quality {self._non_rtk_quality} (no RTK fix)"
+            return self._chosen(PHONE_PROFILE, "rate",
+                                f"{1.0 / interval_s:.3g} Hz fixes, {said}: a 1 Hz-class "
+                                f"receiver (slower than {1.0 / PHONE_INTERVAL_S:g} Hz)")
+        if (gst is not None or told_s is not None) and interval_s is None:
+            return self._nothing_after_bound()  # its rate decides between phone and consumer
+        if gst is not None:
+            return self._chosen(FALLBACK_PROFILE, "gst", f"{gst}: coarser than RTK "
+                                f"(≤ {RTK_SIGMA_M:g} m)")
+        if told_s is not None:
+            return self._chosen(FALLBACK_PROFILE, "fix-quality",
+                                f"GGA fix quality {self._non_rtk_quality} for {told_s:.1f} s: "
+                                "the receiver has no RTK fix")
+        if interval_s is not None and interval_s > 1.0 / MIN_NOISE_RATE_HZ + EVEN_SPACING_S:
+            return self._chosen(SLOW_RECEIVER_PROFILE, "rate",
+                                f"{1.0 / interval_s:.3g} Hz fixes, no RTK fix quality: "
+                                f"slower than {MIN_NOISE_RATE_HZ:g} Hz")
         if len(self._differences) >= NOISE_DIFFERENCES:
             return self._noise_choice()
+        return self._nothing_after_bound()
+
+    def _nothing_after_bound(self) -> ProfileChoice | None:
         if self._span_s >= DECIDE_WITHIN_S:
             return self._chosen(FALLBACK_PROFILE, "nothing",
                                 f"{self.fixes} valid fixes over {self._span_s:.1f} s without "

@@ -1,8 +1,9 @@
 """How often ``detector.profile = "auto"`` picks the right profile on synthetic drives.
 
 ``python -m gpsguard_tools.auto_profile_bench --seeds 9200 9239`` writes the first
-``--seconds`` of each seed's drive of each profile as NMEA (GGA + RMC, at the rates a
-receiver of the profile would send) and prints, per profile and rate, how many drives
+``--seconds`` of each seed's drive of each profile as NMEA (RMC alone, at the rates a
+receiver of the profile would send; the phone's as its receiver writes them, GGA + RMC, also
+jittered by ± 50 ms and on a 1e-4° grid) and prints, per case, how many drives
 ``receiver_profile.choose_profile`` got right, by which rule, and after how many fixes.
 """
 
@@ -19,11 +20,14 @@ from gpsguard.nmea import GpsEpoch, NmeaReader
 from gpsguard.receiver_profile import choose_profile
 from gpsguard_tools.drive import Drive
 from gpsguard_tools.nmea_writer import format_gga, format_rmc
-from gpsguard_tools.synth import synthesize_drive
+from gpsguard_tools.replay import nmea_epoch, receiver_output
+from gpsguard_tools.synth import as_logged, synthesize_drive
 
 CASES = (("hdd-like", 20.0), ("hdd-like", 10.0), ("hdd-like", 5.0), ("consumer", 10.0),
          ("consumer", 5.0))
 """(profile, NMEA rate Hz): the hdd-like logger's 100 Hz fixes decimated as the bench does."""
+PHONE_LOGGED = {"jitter_max_s": 0.05, "quantum_deg": 1e-4}
+"""How the phone's jittered, quantized case is logged (``synth.as_logged``)."""
 
 
 def drive_nmea(drive: Drive, rate_hz: float, quality: int | None = None,
@@ -46,10 +50,28 @@ def drive_nmea(drive: Drive, rate_hz: float, quality: int | None = None,
     return "".join(lines).encode()
 
 
+def receiver_nmea(drive: Drive, seconds: float = 40.0) -> bytes:
+    """The drive's fixes of its first ``seconds`` at their recorded times, as its receiver
+    writes them (``replay.receiver_output``: GGA with its quality and HDOP, GST if it sends one,
+    RMC)."""
+    receiver = receiver_output(drive)
+    keep = drive.gps_t_s - drive.gps_t_s[0] <= seconds
+    return b"".join(nmea_epoch(float(t), float(lat), float(lon), 10.0, 0.0, receiver=receiver)
+                    for t, lat, lon in zip(drive.gps_t_s[keep], drive.lat_deg[keep],
+                                           drive.lon_deg[keep], strict=True))
+
+
 def epochs_of(data: bytes) -> list[GpsEpoch]:
     """Every epoch the daemon's reader makes of ``data``."""
     reader = NmeaReader()
     return reader.feed(data, 0.0) + reader.flush(float("inf"))
+
+
+def _decimated(profile: str, rate_hz: float, seconds: float) -> Callable[[int], bytes]:
+    def nmea(seed: int) -> bytes:
+        drive = synthesize_drive(seed, seconds / 60.0 + 0.1, profile)
+        return drive_nmea(drive, rate_hz, seconds=seconds)
+    return nmea
 
 
 def main() -> None:
@@ -58,16 +80,25 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=40.0)
     args = parser.parse_args()
     seeds = range(args.seeds[0], args.seeds[1] + 1)
-    for profile, rate_hz in CASES:
+    minutes = args.seconds / 60.0 + 0.1
+    cases: list[tuple[str, str, Callable[[int], bytes]]] = [
+        (profile, f"{profile} at {rate_hz:g} Hz", _decimated(profile, rate_hz, args.seconds))
+        for profile, rate_hz in CASES]
+    cases.append(("phone", "phone at 1 Hz, as its receiver writes it",
+                  lambda seed: receiver_nmea(synthesize_drive(seed, minutes, "phone"),
+                                             args.seconds)))
+    cases.append(("phone", "phone at 1 Hz, jittered ± 50 ms, on a 1e-4° grid",
+                  lambda seed: receiver_nmea(as_logged(synthesize_drive(seed, minutes, "phone"),
+                                                       **PHONE_LOGGED), args.seconds)))
+    for profile, name, nmea in cases:
         rules: Counter[str] = Counter()
         right, fixes = 0, []
         for seed in seeds:
-            drive = synthesize_drive(seed, args.seconds / 60.0 + 0.1, profile)
-            choice = choose_profile(epochs_of(drive_nmea(drive, rate_hz, seconds=args.seconds)))
+            choice = choose_profile(epochs_of(nmea(seed)))
             right += choice.profile == profile
             rules[f"{choice.profile}/{choice.rule}"] += 1
             fixes.append(choice.fixes)
-        print(f"{profile} at {rate_hz:g} Hz: {right}/{len(seeds)} right; "
+        print(f"{name}: {right}/{len(seeds)} right; "
               f"{dict(sorted(rules.items()))}; decided after {min(fixes)}-{max(fixes)} fixes")
 
 
