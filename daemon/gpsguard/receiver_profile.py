@@ -27,9 +27,10 @@
 
 A wrong ``consumer`` on an RTK receiver costs sensitivity; a wrong ``hdd-like`` on a consumer
 receiver costs alarms that never clear: every rule that is unsure says ``consumer``. Likewise
-``phone`` is the most tolerant profile (its thresholds allow metres of lagging, wandering
-error): a slow receiver gets it even when it is a good one, which costs sensitivity, never
-alarms. HDOP decides nothing: it is the satellites' geometry, the same for a phone and a survey
+for a slow receiver: ``phone``'s thresholds allow the lagging, wandering error of a 1 Hz
+receiver over its horizons, which ``consumer``'s (learnt at 10 Hz) do not, so a good 1 Hz
+receiver taken for ``phone`` loses sensitivity, while a phone taken for ``consumer`` raises
+alarms that latch (issue 18's drive 2). HDOP decides nothing: it is the satellites' geometry, the same for a phone and a survey
 receiver under the same sky, not the receiver's grade.
 The noise test sees white noise only, not an error that wanders over minutes: a consumer
 receiver at 5 Hz or more that smooths its positions to centimetres between fixes passes it
