@@ -116,5 +116,5 @@ def test_any_session_timing_ends_in_success_or_one_line(seed: int, tmp_path: Pat
          "--samples", "2000", "--quiet"], capsys)
     if kind in ("few", "late"):
         assert codes == {"calibrate": EX_DATAERR, "evaluate": EX_DATAERR, "train": EX_DATAERR}
-    if kind in ("jittered", "slow", "polled"):  # judged, but no 0.1 s windows to train on
-        assert (codes["evaluate"], codes["train"]) == (0, EX_DATAERR)
+    if kind in ("jittered", "slow", "polled"):  # judged, and trained on: every window
+        assert (codes["evaluate"], codes["train"]) == (0, 0)  # between fixes ≤ 1.2 s apart
