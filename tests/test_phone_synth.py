@@ -6,11 +6,15 @@ The ranges asserted here are the ones in docs/synthetic-drives.md, written out a
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from gpsguard import cli
 from gpsguard.core.geo import EARTH_RADIUS_M
 from gpsguard.nmea import NmeaReader
+from gpsguard_tools import hdd
 from gpsguard_tools.drive import Drive
 from gpsguard_tools.jitter import at_rate
 from gpsguard_tools.replay import nmea_epoch, receiver_output
@@ -143,3 +147,15 @@ def test_phone_receiver_writes_gga_with_its_hdop_and_no_gst() -> None:
     reader = NmeaReader()
     epoch = (reader.feed(data, 0.0) + reader.flush(float("inf")))[0]
     assert epoch.fix_quality == 1 and epoch.hdop == pytest.approx(gps["hdop"])
+
+
+def test_synth_logs_phone_sessions_as_asked(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["synth", "--out", str(tmp_path), "--sessions", "1", "--minutes", "1",
+                     "--profile", "phone", "--seed", "3", "--jitter-ms", "50",
+                     "--quantum-deg", "1e-4", "--quiet"]) == 0
+    [session] = [Path(line) for line in capsys.readouterr().out.split()]
+    drive, _ = hdd.read_drive(session)
+    assert drive.metadata["seed"] == 3000 and drive.metadata["position_quantum_deg"] == 1e-4
+    expected = as_logged(synthesize_drive(3000, 1.0, "phone"), 0.05, 1e-4)
+    assert np.allclose(drive.gps_t_s, expected.gps_t_s, atol=1e-6)

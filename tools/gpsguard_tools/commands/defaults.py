@@ -67,5 +67,6 @@ def run(args: argparse.Namespace) -> int:
 def _synth(work: Path, profile: str, sessions: int, seed: int, quiet: bool) -> Path:
     out = work / f"{profile}-seed{seed}"
     synth_cmd.run(argparse.Namespace(out=out, sessions=sessions, minutes=MINUTES,
-                                     profile=profile, seed=seed, quiet=quiet))
+                                     profile=profile, seed=seed, jitter_ms=None,
+                                     quantum_deg=None, quiet=quiet))
     return out

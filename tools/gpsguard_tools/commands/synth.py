@@ -36,8 +36,8 @@ def run(args: argparse.Namespace) -> int:
     with bar(args.sessions, "synthesising", "session", args.quiet) as progress:
         written = synthesize_sessions(args.out, args.sessions, args.minutes, args.profile,
                                       args.seed, progress=lambda _: progress.update(1),
-                                      jitter_max_s=_seconds(getattr(args, "jitter_ms", None)),
-                                      quantum_deg=getattr(args, "quantum_deg", None))
+                                      jitter_max_s=_seconds(args.jitter_ms),
+                                      quantum_deg=args.quantum_deg)
     for path in written:
         print(path)
     return 0
