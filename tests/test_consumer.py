@@ -179,7 +179,7 @@ def test_the_daemon_config_selects_the_consumer_files(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as info:
         load_config(path)
     assert info.value.key == "detector.profile"
-    assert set(BUNDLED_PROFILES) == {"hdd-like", "consumer"}
+    assert set(BUNDLED_PROFILES) == {"hdd-like", "consumer", "phone"}
 
 
 def test_only_a_step_beyond_the_clean_bound_can_jump_back() -> None:
