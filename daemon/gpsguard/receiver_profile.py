@@ -30,8 +30,9 @@ receiver costs alarms that never clear: every rule that is unsure says ``consume
 for a slow receiver: ``phone``'s thresholds allow the lagging, wandering error of a 1 Hz
 receiver over its horizons, which ``consumer``'s (learnt at 10 Hz) do not, so a good 1 Hz
 receiver taken for ``phone`` loses sensitivity, while a phone taken for ``consumer`` raises
-alarms that latch (issue 18's drive 2). HDOP decides nothing: it is the satellites' geometry, the same for a phone and a survey
-receiver under the same sky, not the receiver's grade.
+alarms that latch (issue 18's drive 2). HDOP decides nothing: it is the satellites'
+geometry, the same for a phone and a survey receiver under the same sky, not the receiver's
+grade.
 The noise test sees white noise only, not an error that wanders over minutes: a consumer
 receiver at 5 Hz or more that smooths its positions to centimetres between fixes passes it
 (docs/receivers.md), so it is asked only of a receiver that says nothing of its fix.
