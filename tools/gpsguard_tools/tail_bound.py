@@ -18,6 +18,13 @@ the target with the *upper* one-sided ``CONFIDENCE`` bounds of both the cluster 
 (Poisson in θ·N_u clusters) and the tail's mean excess (a χ² bound in the same count).
 With few clusters both bounds are wide and the threshold is high; as the driving grows
 they close on the fitted values and the threshold on the one the tail predicts.
+
+A CUSUM's level is a threshold on a process whose samples are nothing like independent:
+S rises over an excursion and returns to 0, and one excursion is one alarm at most. So its
+tail is fitted to the peaks of the excursions (``cusum_peaks``, ``fit_peaks``), each one
+independent exceedance (θ = 1), the same exponential tail above the peaks'
+``PEAK_BASE_QUANTILE`` (a CUSUM of a random walk with negative drift has an exponential
+tail of excursion heights) and the same bounds in their count.
 """
 
 from __future__ import annotations
@@ -25,11 +32,17 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from statistics import NormalDist
 
 import numpy as np
 from numpy.typing import NDArray
 
 BASE_QUANTILE = 0.9
+PEAK_BASE_QUANTILE = 0.5
+"""The CUSUM's tail starts at the median excursion peak: a few minutes hold only a few
+excursions, and each is already one cluster."""
+MIN_BLOCK_SAMPLES = 10
+"""``scale_bound`` leaves out blocks with fewer samples."""
 CONFIDENCE = 0.95
 CONVERGED_FRACTION = 0.1
 """``minutes_needed``: the driving after which the threshold comes within this fraction of
@@ -156,6 +169,16 @@ class TailFit:
                 else (mid, high)
         return 60.0 * high
 
+    def prediction(self, threshold: float, share_per_hour: float) -> dict[str, float]:
+        """What this fit predicts of ``threshold`` set for ``share_per_hour`` (the
+        calibration file's ``metadata.false_alarms`` entry)."""
+        return {"threshold": threshold, "predicted_per_hour": self.rate_per_hour(threshold),
+                "share_per_hour": share_per_hour, "minutes_driven": 60.0 * self.hours,
+                "minutes_needed": self.minutes_needed(share_per_hour),
+                "largest_seen": self.largest, "clusters": self.clusters,
+                "tail_base": self.base, "tail_mean_excess": self.mean_excess,
+                "extremal_index": self.theta}
+
 
 def fit_tail(sessions: Sequence[NDArray[np.float64]], hours: float) -> TailFit | None:
     """The tail of the positive errors of ``sessions`` (each in time order, one per epoch
@@ -174,3 +197,62 @@ def fit_tail(sessions: Sequence[NDArray[np.float64]], hours: float) -> TailFit |
         return None
     return TailFit(base, int(excess.size), extremal_index(np.concatenate(gaps)),
                    float(excess.mean()), hours, float(values.max()))
+
+
+def cusum_peaks(z: NDArray[np.float64], slack: float) -> NDArray[np.float64]:
+    """The peak of each excursion of S ← max(0, S + z − slack) from 0 (``z`` in time order;
+    an excursion still open at the end counts with its peak so far)."""
+    peaks: list[float] = []
+    s, peak = 0.0, 0.0
+    for x in z:
+        s = max(0.0, s + float(x) - slack)
+        peak = max(peak, s)
+        if s == 0.0 and peak > 0.0:
+            peaks.append(peak)
+            peak = 0.0
+    if peak > 0.0:
+        peaks.append(peak)
+    return np.asarray(peaks, dtype=float)
+
+
+def fit_peaks(sessions: Sequence[NDArray[np.float64]], hours: float) -> TailFit | None:
+    """The tail of excursion peaks (``cusum_peaks`` of each session) over ``hours`` of
+    driving, each peak one independent exceedance; None when fewer than two peaks."""
+    peaks = np.concatenate([np.asarray(s, dtype=float) for s in sessions]) if sessions \
+        else np.zeros(0)
+    peaks = peaks[peaks > 0]
+    if peaks.size < 2 or hours <= 0:
+        return None
+    base = float(np.quantile(peaks, PEAK_BASE_QUANTILE))
+    excess = peaks[peaks > base] - base
+    if excess.size == 0:
+        return None
+    return TailFit(base, int(excess.size), 1.0, float(excess.mean()), hours,
+                   float(peaks.max()))
+
+
+def scale_bound(blocks: Sequence[NDArray[np.float64]], quantile: float,
+                one_stretch: bool = False) -> float:
+    """How many times the pooled ``quantile`` of ``blocks`` that of the driving to come
+    may be, at ``CONFIDENCE`` (at least 1): the upper confidence bound of the typical
+    (median) log-quantile across blocks, from their spread (the MAD's normal σ, bounded
+    by χ² in the blocks seen); with ``one_stretch``, the upper prediction bound of one
+    new block's instead (what a figure that one stretch can cross, a CUSUM's slack,
+    needs). Two stretches of driving differ in speed, roads and the receiver's wander,
+    so a scale fitted on a few is off on the rest by a factor that only the spread
+    between the stretches seen can tell: few stretches, a wide bound; many, close to 1
+    (to the spread itself for one stretch). Fewer than two blocks: 1 (nothing to tell
+    the spread from)."""
+    usable = [np.asarray(b, dtype=float) for b in blocks if np.size(b) >= MIN_BLOCK_SAMPLES]
+    values = [float(np.quantile(b, quantile)) for b in usable]
+    if len(values) < 2 or min(values) <= 0.0:
+        return 1.0
+    logs = np.log(values)
+    n = len(logs)
+    # robust to a stretch unlike the others (a long stop, where z is all noise): the MAD
+    spread = 1.4826 * float(np.median(np.abs(logs - np.median(logs))))
+    spread_up = spread * math.sqrt((n - 1) / chi2_quantile(1.0 - CONFIDENCE, n - 1))
+    width = math.sqrt(1.0 + 1.0 / n) if one_stretch else 1.0 / math.sqrt(n)
+    upper = float(np.median(logs)) + NormalDist().inv_cdf(CONFIDENCE) * spread_up * width
+    pooled = float(np.quantile(np.concatenate(usable), quantile))
+    return max(1.0, math.exp(upper) / pooled)
