@@ -90,12 +90,22 @@ def test_calibrate_prints_and_records_the_false_alarm_rate_it_predicts(
         for key in ("displacement_threshold_m", "speed_threshold_mps"):
             p = predictions[key]
             assert p["threshold"] == section[key]
-            # four static thresholds, any of which alarms: a quarter of the target each
-            assert p["share_per_hour"] == target / 4
-            assert 0 < p["predicted_per_hour"] <= target / 4
+            # four static thresholds and three tests per horizon, any of which alarms:
+            # a tenth of the target each
+            assert p["share_per_hour"] == target / 10
+            assert 0 < p["predicted_per_hour"] <= target / 10
             assert p["minutes_driven"] == pytest.approx(3.0, abs=0.1)
             assert p["minutes_needed"] >= p["minutes_driven"] * 0.999
             assert f"    {key} {section[key]:.3f}: predicts " in printed
+        for horizon in section["consistency"]["horizons"]:
+            key = f"consistency_{horizon['horizon_s']:g}s_z_threshold"
+            p = predictions[key]
+            assert p["threshold"] == horizon["z_threshold"]
+            assert p["share_per_hour"] == target / 10
+            assert 0 < p["predicted_per_hour"] <= target / 10
+            assert p["minutes_needed"] >= p["minutes_driven"] * 0.999
+            assert f"    {key} {horizon['z_threshold']:.3f}: predicts " in printed
+        assert "false_alarms" not in section["consistency"]
         thresholds[target] = section["displacement_threshold_m"]
     # a rarer false alarm is bought with a higher threshold
     assert thresholds[0.1] > thresholds[1.0]

@@ -6,10 +6,12 @@ largest error of the next hour, and each excess is a false alarm. So each static
 (displacement, speed, standstill offset, standstill motion) is set from the tail of its
 clean errors instead, where the rate of clusters above it is the target false-alarm rate
 per hour of driving with the upper confidence bounds of the tail fit in the number of
-clusters seen (``tail_bound``); each of the four gets a quarter of the target, as any
-of them raises an alarm. Few minutes, a high threshold; more, one closer to the
-fitted tail's. The fit's predicted rate and the minutes a tight bound would need go into
-the calibration file's ``metadata`` (not read by the detector).
+clusters seen (``tail_bound``). Any of them raises an alarm, and so does each of the
+consistency check's tests (``consistency_limits``, set the same way): each of these
+``ALARM_TESTS`` thresholds gets an equal share of the target, so their rates add up to at
+most the target. Few minutes, a high threshold; more, one closer to the fitted tail's.
+The fit's predicted rate and the minutes a tight bound would need go into the calibration
+file's ``metadata`` (not read by the detector).
 
 μ0, σ0 and n0 come from feeding every clean displacement error through Algorithm 1's own
 recursion from an empty state (n0 is the number of epochs used).
@@ -36,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gpsguard.core.build import build_monitor, observing_thresholds
+from gpsguard.core.consistency import ConsistencyCalibration
 from gpsguard.core.detector import AdaptiveDbscan, AttackType, Calibration
 from gpsguard.core.monitor import GpsFix
 from gpsguard.core.predictor import Predictor
@@ -43,9 +46,15 @@ from gpsguard.core.reference import ReferenceConfig
 from gpsguard.core.steps import StepHold, step_tolerance_m
 from gpsguard.errors import BadInputError
 from gpsguard_tools.calibrate_consistency import (
+    HORIZONS_S,
+    MARKOV_TAUS_S,
+    RECEIVER_SLACK_PERCENTILE,
     ConsistencySamples,
+    fit_error_model,
+    fit_odometer_model,
     observing_calibration,
 )
+from gpsguard_tools.consistency_limits import HORIZON_TESTS, consistency_section, horizon_limits
 from gpsguard_tools.prepare import (
     EPOCH_S,
     PreparedDrive,
@@ -53,18 +62,20 @@ from gpsguard_tools.prepare import (
     monitor_verdicts,
     predict_bodies,
 )
-from gpsguard_tools.tail_bound import TailFit, fit_tail
+from gpsguard_tools.tail_bound import fit_tail
 
 MIN_MARGIN = 1.2
 MARGIN_SAFETY = 1.1
-"""The leave-one-session-out margin of ``step_revert_s`` and the consistency limits."""
+"""The leave-one-session-out margin of ``step_revert_s``."""
 TARGET_PER_HOUR = 1.0
-"""Default false alarms per hour of driving each static threshold is set for."""
+"""Default false alarms per hour of driving the thresholds together are set for."""
 STATIC_THRESHOLDS = (("displacement_threshold_m", "displacement_m"),
                      ("speed_threshold_mps", "speed_mps"),
                      ("standstill_threshold_m", "standstill_offset_m"),
                      ("standstill_motion_threshold_m", "standstill_motion_m"))
 """Each static threshold and the ``CleanErrors`` field it bounds."""
+ALARM_TESTS = len(STATIC_THRESHOLDS) + len(HORIZONS_S) * len(HORIZON_TESTS)
+"""The thresholds any of which raises an alarm: the static ones and each horizon's tests."""
 EPSILON_SIGMAS = 5.0
 STEP_SEARCH_S = 10.0
 """Longest jump-back looked for: a step that stays longer is an offset for the horizons."""
@@ -271,7 +282,7 @@ def calibrate(errors: Sequence[CleanErrors], predictor: Predictor,
     """The calibration section for one predictor, thresholds without the position steps
     that jump back (the module docstring). ``receiver_errors`` False (a cm-level receiver,
     ``reference_baseline_m`` 0): no steps are looked for, the thresholds cover everything.
-    ``section["false_alarms"]``: per static threshold, what ``false_alarm_prediction`` says."""
+    ``section["false_alarms"]``: per static threshold, what ``TailFit.prediction`` says."""
     steps: list[list[list[int]]] = [[] for _ in errors]
     for _ in range(STEP_ITERATIONS if receiver_errors else 1):
         section = _thresholds([_without_steps(e, s) for e, s in zip(errors, steps, strict=True)],
@@ -293,6 +304,12 @@ def calibrate(errors: Sequence[CleanErrors], predictor: Predictor,
     return section
 
 
+def share_per_hour(target_per_hour: float) -> float:
+    """Each threshold's share of the target: any of them raises an alarm, so their rates
+    add up (``ALARM_TESTS``)."""
+    return target_per_hour / ALARM_TESTS
+
+
 def calibration_from_section(section: dict[str, Any]) -> Calibration:
     from gpsguard.artifacts import calibration_from_dict
 
@@ -304,16 +321,6 @@ def driving_hours(errors: Sequence[CleanErrors]) -> float:
     return sum(float(e.t_s[-1] - e.t_s[0]) for e in errors if e.t_s.size > 1) / 3600.0
 
 
-def false_alarm_prediction(fit: TailFit, threshold: float, share_per_hour: float
-                           ) -> dict[str, float]:
-    """What the calibration predicts of one threshold set for ``share_per_hour``."""
-    return {"threshold": threshold, "predicted_per_hour": fit.rate_per_hour(threshold),
-            "share_per_hour": share_per_hour, "minutes_driven": 60.0 * fit.hours,
-            "minutes_needed": fit.minutes_needed(share_per_hour),
-            "largest_seen": fit.largest, "clusters": fit.clusters, "tail_base": fit.base,
-            "tail_mean_excess": fit.mean_excess, "extremal_index": fit.theta}
-
-
 def _thresholds(errors: Sequence[CleanErrors], predictor: Predictor,
                 target_per_hour: float) -> dict[str, Any]:
     disp = np.concatenate([e.displacement_m for e in errors])
@@ -321,8 +328,7 @@ def _thresholds(errors: Sequence[CleanErrors], predictor: Predictor,
         raise BadInputError(f"{', '.join(e.session for e in errors)}: calibration needs at "
                             "least two compared epochs of clean driving")
     hours = driving_hours(errors)
-    # any of them raises an alarm: each gets an equal share of the target (their sum bounds it)
-    share = target_per_hour / len(STATIC_THRESHOLDS)
+    share = share_per_hour(target_per_hour)
     thresholds: dict[str, float] = {}
     predictions: dict[str, dict[str, float]] = {}
     largest: dict[str, float | None] = {}
@@ -333,7 +339,7 @@ def _thresholds(errors: Sequence[CleanErrors], predictor: Predictor,
         fit = fit_tail(values, hours)
         if fit is not None:
             thresholds[key] = fit.threshold(share)
-            predictions[key] = false_alarm_prediction(fit, thresholds[key], share)
+            predictions[key] = fit.prediction(thresholds[key], share)
         elif seen:  # one positive error: nothing to fit, the paper's rule
             thresholds[key] = max(seen)
         elif key in ("displacement_threshold_m", "speed_threshold_mps"):
@@ -369,29 +375,24 @@ def _thresholds(errors: Sequence[CleanErrors], predictor: Predictor,
 
 
 def consistency(errors: Sequence[CleanErrors], noise_m: float,
-                receiver_errors: bool = True, persist_s: float = 0.0) -> dict[str, Any]:
+                receiver_errors: bool = True, persist_s: float = 0.0,
+                target_per_hour: float = TARGET_PER_HOUR) -> dict[str, Any]:
     """The calibration's ``consistency`` section (see ``calibrate_consistency``); the
     receiver's wandering error is fitted only with ``receiver_errors``; the along-track
-    check's comparisons count after ``persist_s`` over their thresholds."""
-    from gpsguard.core.consistency import ConsistencyCalibration
-    from gpsguard_tools.calibrate_consistency import (
-        MARKOV_TAUS_S,
-        RECEIVER_SLACK_PERCENTILE,
-        consistency_section,
-        fit_error_model,
-        fit_odometer_model,
-        horizon_limits,
-    )
-
+    check's comparisons count after ``persist_s`` over their thresholds; each test set for
+    its share of ``target_per_hour``. ``section["false_alarms"]``: per test, what
+    ``TailFit.prediction`` says."""
     samples = [e.consistency for e in errors]
     model = fit_error_model(samples, noise_m, MARKOV_TAUS_S if receiver_errors else ())
     slack = RECEIVER_SLACK_PERCENTILE if receiver_errors else None
     odometer = fit_odometer_model(samples, persist_s,
                                   MARKOV_TAUS_S if receiver_errors else ())
-    cal = ConsistencyCalibration(model, horizon_limits(samples, model, loso_margin, slack,
-                                                       odometer, levels=receiver_errors),
-                                 odometer)
-    return consistency_section(cal, samples)
+    limits, predictions = horizon_limits(samples, model, share_per_hour(target_per_hour),
+                                         driving_hours(errors), slack, odometer,
+                                         levels=receiver_errors)
+    section = consistency_section(ConsistencyCalibration(model, limits, odometer), samples)
+    section["false_alarms"] = predictions
+    return section
 
 
 def gps_noise_m(errors: Sequence[CleanErrors]) -> float:

@@ -12,16 +12,15 @@ r between GPS and dead-reckoning, the distance d and the bias lever L since the 
   error wanders over tens of seconds (a consumer receiver's Gauss–Markov error): without
   it σ_gps has to cover the 60 s difference and the 10 s horizon goes blind. When the
   fit leaves σ_m at 0 the file has no such keys.
-- Per horizon: z_threshold = margin × the largest clean z, with the leave-one-session-out
-  margin of the static thresholds (``loso_margin``) but at least ``MIN_Z_MARGIN`` (1.5);
-  the CUSUM's slack k is ``CUSUM_SLACK`` (0.9) × that threshold (a lower slack integrates
-  the slow reference's sustained lag in long curves and at highway speed into false alarms:
-  on the real RAV4 capture z sits near 0.86 of a tighter threshold for tens of seconds), and
-  its decision level h = ``CUSUM_MARGIN`` (3) × the largest clean CUSUM, at least
+- Per horizon the z threshold, the CUSUM level and the along-track threshold are set for
+  a share of the target false-alarm rate from the tail of their clean figures, bounded in
+  the number of independent exceedances (``consistency_limits``). The CUSUM's slack k is
+  ``CUSUM_SLACK`` (0.9) × the z threshold (a lower slack integrates the slow reference's
+  sustained lag in long curves and at highway speed into false alarms: on the real RAV4
+  capture z sits near 0.86 of a tighter threshold for tens of seconds), its level at least
   ``MIN_CUSUM_LEVEL`` (30). For a metre-level receiver the slack is the clean z's
   ``RECEIVER_SLACK_PERCENTILE`` (99th) percentile instead, and comparisons across a GPS
-  gap get their own σ factor (``gap_factor``). A fixed margin, not the leave-one-out one: the CUSUM maxima of
-  clean sessions scatter far more than their z maxima.
+  gap get their own σ factor (``gap_factor``).
 - The latched track (dead-reckoning with the learning reference) error per metre, from
   windows of ``TRACK_WINDOWS_S`` over the clean drives: the 95th percentile of r/d.
 - The along-track check against the odometer (``OdometerModel``): a non-negative
@@ -29,8 +28,8 @@ r between GPS and dead-reckoning, the distance d and the bias lever L since the 
   τ the best fit of ``MARKOV_TAUS_S`` (for a receiver with a wandering error), over all
   horizons' comparisons (not across a gap), scaled so that the 95th percentile of |a|/σ_a
   is 1; ``persist_s`` = the calibration's ``step_revert_s`` (a multipath step lasts no
-  longer); per horizon the threshold is the margin (as for z) × the largest clean |a|/σ_a
-  that lasted ``persist_s`` (the minimum over every such stretch). For a receiver with a
+  longer); the figure its threshold bounds is the clean |a|/σ_a as it lasted ``persist_s``
+  (the minimum over every such stretch, ``persistent_along_z``). For a receiver with a
   wandering error each drive's z is first divided by its own level (``AlongLevel``,
   replayed over the session as the check runs it), whose prior is the calibration
   drives' mean z² (each at most 1), written per horizon as ``odometer_mean_z2``.
@@ -42,7 +41,6 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,7 +53,6 @@ from gpsguard.core.consistency import (
     HorizonLimits,
     OdometerModel,
     Persistence,
-    cusum_step,
 )
 from gpsguard.errors import BadInputError
 
@@ -65,12 +62,14 @@ MARKOV_TAUS_S = (15.0, 30.0, 60.0, 120.0, 240.0)
 TRACK_WINDOWS_S = (60.0, 300.0, 600.0)
 MIN_TRACK_DISTANCE_M = 100.0
 MIN_Z_MARGIN = 1.5
-"""The z thresholds' margin is at least this: clean drives outside the calibration set
-(and the real RAV4 capture) reach 1.2-1.3 × the calibration sessions' largest z."""
+"""Where too few large z were seen to fit a tail, the z threshold is this × the largest:
+clean drives outside the calibration set (and the real RAV4 capture) reach 1.2-1.3 × the
+calibration sessions' largest z."""
 MIN_CUSUM_LEVEL = 30.0
 CUSUM_SLACK = 0.9
 """The CUSUM's slack as a fraction of the z threshold."""
 CUSUM_MARGIN = 3.0
+"""Where too few CUSUM excursions were seen to fit a tail, the level is this × the largest."""
 RECEIVER_SLACK_PERCENTILE = 99.0
 """For a metre-level receiver (whose error model has the wandering term) the CUSUM's slack
 is this percentile of the clean z instead: with slack at 0.9 × a z threshold of about 3
@@ -325,77 +324,3 @@ def persistent_along_z(s: ConsistencySamples, horizon_s: float,
     least = [persistence.update(float(t), float(x))
              for t, x in zip(s.sample_t_s[of_horizon], every, strict=True)]
     return np.array([x if x is not None else 0.0 for x in least])[compared]
-
-
-def horizon_limits(samples: Sequence[ConsistencySamples], model: ErrorModel,
-                   margin_of: Any, slack_percentile: float | None = None,
-                   odometer: OdometerModel | None = None, levels: bool = False
-                   ) -> tuple[HorizonLimits, ...]:
-    """Every horizon's z threshold, CUSUM slack and level, from the clean z sequences.
-    ``slack_percentile``: the slack is that percentile of the clean z (not ``CUSUM_SLACK``
-    × the threshold). ``odometer``: also the along-track thresholds, over each drive's
-    own level with ``levels``."""
-    limits = []
-    for h in HORIZONS_S:
-        per_session = []
-        for s in samples:
-            sel = s.horizon_s == h
-            z = s.residual_m[sel] / np.array([
-                model.sigma_m(x, y, a) for x, y, a in zip(s.distance_m[sel], s.lever_m_s[sel],
-                                                          s.ages()[sel], strict=True)])
-            if s.gaps().any():
-                z = np.where(s.gaps()[sel], z / model.gap_sigma_factor, z)
-            per_session.append(z)
-        all_z = np.concatenate(per_session)
-        if all_z.size == 0:
-            raise BadInputError(f"{_names(samples)}: the consistency calibration needs more "
-                                f"clean driving (no fix judged over the {h:g} s horizon)")
-        z_max = [float(z.max()) for z in per_session if z.size]
-        z_threshold = max(MIN_Z_MARGIN, margin_of(z_max)) * max(z_max)
-        slack = (CUSUM_SLACK * z_threshold if slack_percentile is None
-                 else float(np.percentile(all_z, slack_percentile)))
-        s_max = [_cusum_max(z, slack) for z in per_session if z.size]
-        level = max(MIN_CUSUM_LEVEL, CUSUM_MARGIN * max(s_max))
-        along_threshold, mean_z2 = math.inf, 0.0
-        if odometer is not None:
-            mean_z2 = along_mean_z2(samples, h, odometer) if levels else 0.0
-            along_max = [float(z.max()) for z in (persistent_along_z(s, h, odometer, mean_z2)
-                                                  for s in samples) if z.size]
-            if along_max and max(along_max) > 0.0:
-                along_threshold = max(MIN_Z_MARGIN, margin_of(along_max)) * max(along_max)
-        limits.append(HorizonLimits(h, z_threshold, slack, level, along_threshold, mean_z2))
-    return tuple(limits)
-
-
-def _cusum_max(z: NDArray[np.float64], slack: float) -> float:
-    s, worst = 0.0, 0.0
-    for x in z:
-        s = cusum_step(s, float(x), slack)
-        worst = max(worst, s)
-    return worst
-
-
-def consistency_section(cal: ConsistencyCalibration, samples: Sequence[ConsistencySamples]
-                        ) -> dict[str, Any]:
-    m = cal.model
-    return {
-        "gps_noise_m": m.gps_noise_m,
-        "distance_sigma": m.distance_sigma,
-        "bias_sigma_rps": m.bias_sigma_rps,
-        "track_distance_sigma": m.track_distance_sigma,
-        **({"markov_sigma_m": m.markov_sigma_m, "markov_tau_s": m.markov_tau_s}
-           if m.markov_sigma_m > 0 else {}),
-        **({"gap_sigma_factor": m.gap_sigma_factor} if m.gap_sigma_factor != 1.0 else {}),
-        **({"odometer": {"noise_m": o.noise_m, "distance_sigma": o.distance_sigma,
-                         "learn_var": o.learn_var, "persist_s": o.persist_s,
-                         "wander_m": o.wander_m, "wander_tau_s": o.wander_tau_s}}
-           if (o := cal.odometer) is not None else {}),
-        "horizons": [{"horizon_s": h.horizon_s, "z_threshold": h.z_threshold,
-                      "cusum_slack": h.cusum_slack, "cusum_threshold": h.cusum_threshold,
-                      **({"odometer_threshold": h.odometer_threshold}
-                         if math.isfinite(h.odometer_threshold) else {}),
-                      **({"odometer_mean_z2": h.odometer_mean_z2}
-                         if h.odometer_mean_z2 > 0.0 else {})}
-                     for h in cal.horizons],
-        "fixes_used": int(sum(s.residual_m.size for s in samples)),
-    }

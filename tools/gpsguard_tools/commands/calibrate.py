@@ -29,8 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="MLP model (.npz); default: the bundled model")
     parser.add_argument("--out", type=Path, required=True, help="calibration file to write")
     parser.add_argument("--target-per-hour", type=_positive, default=TARGET_PER_HOUR,
-                        help="false alarms per hour of driving each static threshold is set "
-                             f"for (default {TARGET_PER_HOUR:g})")
+                        help="false alarms per hour of driving the thresholds together are "
+                             f"set for, an equal share each (default {TARGET_PER_HOUR:g})")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -46,10 +46,11 @@ def _positive(text: str) -> float:
 
 def print_false_alarms(name: str, predictions: dict[str, dict[str, float]],
                        target_per_hour: float) -> None:
-    """Per static threshold: the rate the calibration predicts, the minutes it would need."""
+    """Per threshold, the static ones then the consistency check's: the rate the
+    calibration predicts, the minutes it would need."""
     total = sum(p["predicted_per_hour"] for p in predictions.values())
-    print(f"  {name} static thresholds: predict {total:.2g} false alarms per hour together "
-          f"(target {target_per_hour:g})")
+    print(f"  {name} thresholds: predict {total:.2g} false alarms per hour together "
+          f"(target {target_per_hour:g}; {len(predictions)} fitted)")
     for key, p in predictions.items():
         needed = p["minutes_needed"]
         print(f"    {key} {p['threshold']:.3f}: predicts {p['predicted_per_hour']:.2g} per "
@@ -100,7 +101,10 @@ def run(args: argparse.Namespace) -> int:
                                    step_offsets(e, sections[predictor.name]), receiver)
                       for drive, e in zip(drives, errors, strict=True)]
         sections[predictor.name]["consistency"] = consistency(
-            errors, noise, baseline > 0, sections[predictor.name].get("step_revert_s", 0.0))
+            errors, noise, baseline > 0, sections[predictor.name].get("step_revert_s", 0.0),
+            args.target_per_hour)
+        predictions[predictor.name].update(
+            sections[predictor.name]["consistency"].pop("false_alarms"))
     document = {
         "sessions": [d.name for d in drives],
         "model": str(model_path.name),
