@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from gpsguard.artifacts import BUNDLED_PROFILES, bundled_path
 from gpsguard.commands.argtypes import positive_int
@@ -49,27 +50,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     out_dir = args.out_dir or bundled_path("model.npz").parent
     out_dir.mkdir(parents=True, exist_ok=True)
+    quiet = ["--quiet"] if args.quiet else []
     with tempfile.TemporaryDirectory() as tmp:
         work = args.work_dir or Path(tmp)
         for profile, (n_train, train_seed), (n_cal, cal_seed) in PROFILES:
             model_name, calibration_name = BUNDLED_PROFILES[profile]
             model = out_dir / model_name
-            train_dir = _synth(work, profile, n_train, train_seed, args.quiet)
-            train_cmd.run(argparse.Namespace(sessions=[train_dir], out=model,
-                                             epochs=args.epochs,
-                                             samples=train_cmd.DEFAULT_SAMPLES, seed=0,
-                                             loss_plot=model.with_suffix(".loss.png"),
-                                             quiet=args.quiet))
-            cal_dir = _synth(work, profile, n_cal, cal_seed, args.quiet)
-            calibrate_cmd.run(argparse.Namespace(sessions=[cal_dir], model=model,
-                                                 out=out_dir / calibration_name,
-                                                 quiet=args.quiet))
+            train_dir = _synth(work, profile, n_train, train_seed, quiet)
+            train_cmd.run(command_args(train_cmd, [
+                str(train_dir), "--out", str(model), "--epochs", str(args.epochs), "--seed", "0",
+                "--loss-plot", str(model.with_suffix(".loss.png")), *quiet]))
+            cal_dir = _synth(work, profile, n_cal, cal_seed, quiet)
+            calibrate_cmd.run(command_args(calibrate_cmd, [
+                str(cal_dir), "--model", str(model), "--out", str(out_dir / calibration_name),
+                *quiet]))
     return 0
 
 
-def _synth(work: Path, profile: str, sessions: int, seed: int, quiet: bool) -> Path:
+def command_args(command: Any, argv: list[str]) -> argparse.Namespace:
+    """``argv`` parsed by ``command``'s own parser: every option it has, at its default
+    unless given, as ``gpsguard <command> argv`` would see them."""
+    parser = argparse.ArgumentParser()
+    command.add_arguments(parser)
+    return parser.parse_args(argv)
+
+
+def _synth(work: Path, profile: str, sessions: int, seed: int, quiet: list[str]) -> Path:
     out = work / f"{profile}-seed{seed}"
-    synth_cmd.run(argparse.Namespace(out=out, sessions=sessions, minutes=MINUTES,
-                                     profile=profile, seed=seed, jitter_ms=None,
-                                     quantum_deg=None, quiet=quiet))
+    synth_cmd.run(command_args(synth_cmd, [
+        "--out", str(out), "--sessions", str(sessions), "--minutes", str(MINUTES),
+        "--profile", profile, "--seed", str(seed), *quiet]))
     return out
