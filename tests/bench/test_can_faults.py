@@ -18,6 +18,7 @@ Run through ``scripts/vcan-bench`` with the bench in one VM boot; skipped withou
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -55,6 +56,7 @@ GPS_STALE_S = 10.0
 STALE_MARGIN_S = 3.0
 """After a change, how long STATUS may take to show it (0.25 s CAN wait, the 1 Hz period,
 a slow emulated VM)."""
+STOP_WITHIN_S = 20.0
 
 pytestmark = pytest.mark.skipif(not Path(f"/sys/class/net/{VCAN}").exists(),
                                 reason=f"no {VCAN} (run scripts/vcan-bench)")
@@ -129,7 +131,11 @@ class FaultRun:
     """(s from the replay start, STATE) of every STATUS frame candump saw."""
     onsets: list[tuple[float, int]]
     log: str
-    code: int
+    code: int | None
+    """The exit status; None: not stopped within ``STOP_WITHIN_S`` of SIGTERM (then killed)."""
+    notified: list[str]
+    """The datagrams on the notify socket after READY=1, read once the daemon had exited:
+    this bench does not read it meanwhile, as a stalled service manager would not."""
     send_errors: int
     late_s: float
     """The replayer's largest lateness (real s): how far the VM fell behind."""
@@ -202,7 +208,14 @@ def faults(tmp_path_factory: pytest.TempPathFactory) -> FaultRun:
     injector.join(timeout=30)
     time.sleep(2.0)
     daemon.send_signal(signal.SIGTERM)
-    code = daemon.wait(timeout=20)
+    code: int | None = None
+    try:
+        code = daemon.wait(timeout=STOP_WITHIN_S)
+    except subprocess.TimeoutExpired:
+        daemon.kill()  # the first test fails and says what the daemon had sent systemd
+        daemon.wait(timeout=STOP_WITHIN_S)
+    notified = _datagrams(sock)
+    sock.close()
     dumps.stop()
     daemon_log.close()
     os.close(master)
@@ -217,14 +230,25 @@ def faults(tmp_path_factory: pytest.TempPathFactory) -> FaultRun:
         if s["ACTIVE"] and not active:
             onsets.append((t - t0, int(s["ATTACK_TYPE"])))
         active = bool(s["ACTIVE"])
-    run = FaultRun(status, onsets, (out / "daemon-faults.log").read_text(), code,
+    run = FaultRun(status, onsets, (out / "daemon-faults.log").read_text(), code, notified,
                    stats.send_errors, stats.late_s, stats.gaps)
     (out / "faults-summary.json").write_text(json.dumps(
-        {"status": status, "onsets": onsets, "send_errors": stats.send_errors,
+        {"status": status, "onsets": onsets, "code": code, "notified": notified,
+         "send_errors": stats.send_errors,
          "late_s": stats.late_s, "frames": stats.frames, "epochs": stats.epochs,
          "feed_dropped": feed.dropped, "skipped_frames": stats.skipped_frames,
          "gaps": stats.gaps, "lateness": stats.lateness}, indent=1))
     return run
+
+
+def _datagrams(sock: socket.socket) -> list[str]:
+    """Every datagram queued on ``sock`` now."""
+    sock.setblocking(False)
+    out = []
+    with contextlib.suppress(BlockingIOError):
+        while True:
+            out.append(sock.recv(4096).decode())
+    return out
 
 
 def _states(run: FaultRun, t_from: float, t_to: float) -> list[int]:
@@ -234,7 +258,7 @@ def _states(run: FaultRun, t_from: float, t_to: float) -> list[int]:
 
 
 def test_the_daemon_survives_every_fault_and_exits_0(faults: FaultRun) -> None:
-    assert faults.code == 0, faults.log[-3000:]
+    assert faults.code == 0, (faults.notified, faults.log[-3000:])
     assert "Traceback" not in faults.log, faults.log[-3000:]
 
 
