@@ -38,8 +38,8 @@ class Fix:
     """GPS − predicted displacement of this fix, m."""
     horizon_z: float = 0.0
     """The 10 s horizon's z over its threshold (over 1: its alarm)."""
-    track_m: float = 0.5
-    """The fix's distance from the track dead-reckoned from the onset."""
+    track_m: float | None = 0.5
+    """The fix's distance from the track dead-reckoned from the onset (None: no track)."""
 
 
 CALM = Fix()
@@ -51,6 +51,9 @@ HORIZON = Fix(horizon_z=1.5)
 OFF_TRACK = Fix(track_m=1.5)
 """Calm per-epoch checks and horizons, but off the track by more than its tolerance."""
 HELD_OFFSET = Fix(track_m=8.0)
+UNTRACKED = Fix(track_m=None)
+"""Calm, and no track to check against (none existed at the onset)."""
+UNTRACKED_CLEAR = replace(CLEAR, track_m=None)
 
 
 def _result(z: float) -> ConsistencyResult:
@@ -73,7 +76,9 @@ class Run:
                             1.0, 0.0, static=flagged, by_motion=flagged)
         attack = self.machine.hold_epoch(decision, stepped=False, blind=False)
 
-        def track() -> TrackAgreement:
+        def track() -> TrackAgreement | None:
+            if fix.track_m is None:
+                return None
             return TrackAgreement(fix.track_m <= TRACK_TOLERANCE_M, fix.track_m,
                                   TRACK_TOLERANCE_M)
 
@@ -120,6 +125,13 @@ TRANSITIONS: list[tuple[str, AlarmPolicy, list[Fix], Fix, AlarmState, str]] = [
      AlarmState.RAISED, ""),
     ("raised: a held offset the track tells stays", POLICY, [*RAISED, *[HELD_OFFSET] * 50],
      HELD_OFFSET, AlarmState.RAISED, ""),
+    ("raised with no track: held while the per-epoch hold carries it", POLICY,
+     [UNTRACKED_CLEAR, UNTRACKED], UNTRACKED, AlarmState.RAISED, ""),
+    ("raised with no track: the per-epoch hold running out clears", POLICY,
+     [UNTRACKED_CLEAR, UNTRACKED, UNTRACKED], UNTRACKED, AlarmState.CALM,
+     "no dead-reckoned track to check the latched alarm against"),
+    ("raised with a track: the per-epoch hold running out is not enough", POLICY,
+     [CLEAR, OFF_TRACK, OFF_TRACK], OFF_TRACK, AlarmState.RAISED, ""),
     ("not latching: an anomaly raises", EPOCH, [], CLEAR, AlarmState.RAISED, ""),
     ("not latching: the hold carries it", EPOCH, [CLEAR, CALM], CALM, AlarmState.RAISED, ""),
     ("not latching: the hold runs out, calm", EPOCH, [CLEAR, CALM, CALM], CALM,

@@ -242,3 +242,24 @@ def test_a_latch_raised_before_any_heading_is_known_clears_when_the_per_epoch_ch
     alarmed_t = prepared.epoch_t_s[run.alarmed]
     assert alarmed_t.size and alarmed_t.min() < onset + 1.0  # the attack is caught
     assert alarmed_t.max() < onset + 1.0 + 2.5 + 1.0  # and the alarm ends with it
+
+
+@pytest.mark.parametrize("after_heading_s, stays_raised", [(0.1, False), (0.2, True)],
+                         ids=["raised before any track: clears", "raised with a track: stays"])
+def test_an_alarm_raised_before_any_track_keeps_the_per_epoch_exit(
+        after_heading_s: float, stays_raised: bool) -> None:
+    """The car pulls away from a standstill and the GPS jumps 8 m north and stays there.
+    Onset on the fix after the heading is first known: no clean fix had a heading, so there
+    is no track, and the alarm ends with the per-epoch hold (it used to stay up to the end of
+    the drive). One fix later a track exists, and it holds the offset's alarm."""
+    calm = straight_drive(latched_monitor(), 10.0, lambda t: (0.0, 0.0), stand_s=5.0)
+    onset = next(v.t_s for v in calm if v.heading_known) + after_heading_s
+    monitor = latched_monitor()
+    verdicts = straight_drive(monitor, 60.0,
+                              lambda t: (0.0, 8.0) if t >= onset - 1e-6 else (0.0, 0.0),
+                              stand_s=5.0)
+    alarmed = [v.t_s for v in verdicts if v.alarm]
+    assert alarmed and abs(alarmed[0] - onset) < 1e-6
+    assert verdicts[-1].alarm == stays_raised
+    if not stays_raised:
+        assert alarmed[-1] < onset + 1.0

@@ -95,8 +95,9 @@ class Evidence:
     """Judges the fix over the horizons, less the offset a held step took off (None:
     not latching)."""
     track: Callable[[], TrackAgreement | None] | None = None
-    """The fix against the track dead-reckoned from the onset (None: no heading to
-    dead-reckon with); asked only while raised."""
+    """The fix against the track dead-reckoned from the onset (None: no track to check
+    against — no heading to dead-reckon with, or no clean fix with a known heading before
+    the onset); asked only while raised."""
 
 
 @dataclass(frozen=True)
@@ -204,12 +205,14 @@ class AlarmMachine:
             self.alarm, self._by_horizons = ev.attack, False
         track = ev.track() if ev.track is not None else None
         if track is None:
-            # latched before any heading was known (a standstill since the start): there
-            # is no track to dead-reckon once the car moves, so the per-epoch hold decides
+            # raised before any trusted track existed (a standstill since the start, or
+            # the heading first known just before the onset): nothing can vouch for or
+            # against the GPS, so the alarm keeps its onset's exit, the per-epoch hold
             if ev.attack is AttackType.NONE:
                 self.alarm = AttackType.NONE
-                return ("no heading to dead-reckon the latched track with; the per-epoch "
-                        f"checks were calm for {self.policy.hold_clear_epochs} epochs")
+                return ("no dead-reckoned track to check the latched alarm against; the "
+                        f"per-epoch checks were calm for {self.policy.hold_clear_epochs} "
+                        "epochs")
             return None
         # both must agree: the track (learning reference: a held offset shows) and the
         # slow reference, frozen since the last clean fix (a drift that goes on shows);

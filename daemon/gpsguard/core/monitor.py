@@ -275,7 +275,8 @@ class Monitor:
         def agreement() -> TrackAgreement | None:
             if not check.reference.heading_known:
                 return None
-            return TrackAgreement(*check.track_agrees(fix.east_m, fix.north_m))
+            agreement = check.track_agrees(fix.east_m, fix.north_m)
+            return None if agreement is None else TrackAgreement(*agreement)
         return agreement
 
     def _follow_alarm(self, fix: GpsFix, step: AlarmStep, decision: Decision,

@@ -251,10 +251,11 @@ class ConsistencyCheck:
                                   a.gps_north_m + dr.north_m - a.dr_north_m,
                                   base_sigma_m=fired.sigma_m)
 
-    def track_agrees(self, east_m: float, north_m: float) -> tuple[bool, float, float]:
-        """(agrees, residual m, tolerance m) of a fix against the latched track."""
+    def track_agrees(self, east_m: float, north_m: float) -> tuple[bool, float, float] | None:
+        """(agrees, residual m, tolerance m) of a fix against the latched track; None when
+        there is no track (no clean fix with a known heading before the alarm)."""
         if self.track is None:
-            return False, math.nan, math.nan
+            return None
         return self.track.agrees(east_m, north_m, self.calibration.model, self.config)
 
     def reanchor(self, main: OdometryReference) -> None:
