@@ -18,9 +18,9 @@ from gpsguard.core.consistency import (
 from gpsguard.core.detector import Calibration, Detector
 from gpsguard.core.monitor import RECOVER_AFTER, Monitor, receiver_learning
 from gpsguard.core.reference import OdometryReference, ReferenceConfig
-from gpsguard_tools.calibrate import receiver_error
 from gpsguard_tools.calibrate_consistency import ConsistencySamples, fit_error_model
 from gpsguard_tools.prepare import prepare_drive
+from gpsguard_tools.receiver_noise import receiver_error, reference_baseline_m
 from gpsguard_tools.synth import synthesize_drive
 
 BASELINE_M = 13.8
@@ -139,6 +139,16 @@ def test_receiver_error_from_standstill_fixes() -> None:
     rtk = prepare_drive(synthesize_drive(seed=7, minutes=6.0, profile="hdd-like"))
     noise_rtk, wander_rtk = receiver_error([rtk])
     assert noise_rtk < 0.1 and wander_rtk < 0.01
+
+
+def test_receiver_error_at_1_hz_pairs_fixes_not_epochs() -> None:
+    # a 1 Hz receiver has a fix every tenth epoch: its standstill noise and wander are
+    # measured between consecutive fixes, not consecutive epochs (which never both have one)
+    phone = prepare_drive(synthesize_drive(seed=7, minutes=6.0, profile="phone"))
+    noise, wander = receiver_error([phone])
+    assert 0.05 < noise < 5.0
+    assert wander > 0.05  # its error wanders over tens of seconds
+    assert reference_baseline_m([phone]) > 0.0  # a metre-level receiver, not a cm-level one
 
 
 def consumer_white_sigma(seed: int) -> float:

@@ -42,7 +42,6 @@ from gpsguard.core.consistency import ConsistencyCalibration
 from gpsguard.core.detector import AdaptiveDbscan, AttackType, Calibration
 from gpsguard.core.monitor import GpsFix
 from gpsguard.core.predictor import Predictor
-from gpsguard.core.reference import ReferenceConfig
 from gpsguard.core.steps import StepHold, step_tolerance_m
 from gpsguard.errors import BadInputError
 from gpsguard_tools.calibrate_consistency import (
@@ -56,7 +55,6 @@ from gpsguard_tools.calibrate_consistency import (
 )
 from gpsguard_tools.consistency_limits import HORIZON_TESTS, consistency_section, horizon_limits
 from gpsguard_tools.prepare import (
-    EPOCH_S,
     PreparedDrive,
     epoch_fixes,
     monitor_verdicts,
@@ -80,57 +78,6 @@ EPSILON_SIGMAS = 5.0
 STEP_SEARCH_S = 10.0
 """Longest jump-back looked for: a step that stays longer is an offset for the horizons."""
 STEP_ITERATIONS = 20
-BASELINE_BIAS = 1e-3
-"""The references learn from GPS displacement long enough that the noise makes its length
-too long by at most this fraction (about σ_d²/L², σ_d = √2 × the fix noise)."""
-
-
-def reference_baseline_m(drives: Sequence[PreparedDrive]) -> float:
-    """``Calibration.reference_baseline_m`` for a receiver with the fix noise of these
-    drives (from standstill), or 0 when it is within the heading initialisation's own 5 m
-    (cm-level fixes: epoch-by-epoch learning is unbiased enough)."""
-    still = []
-    for d in drives:
-        fixes = epoch_fixes(d, d.gps_east_m, d.gps_north_m)
-        for k in range(1, len(fixes)):
-            a, b, m = fixes[k - 1], fixes[k], d.motions[k]
-            if a is not None and b is not None and m is not None and m.stationary:
-                still += [b.east_m - a.east_m, b.north_m - a.north_m]
-    if len(still) <= 10:
-        return 0.0
-    baseline = float(np.std(still)) / math.sqrt(BASELINE_BIAS)
-    return baseline if baseline > ReferenceConfig().init_baseline_m else 0.0
-
-
-WANDER_LAG_S = 5.0
-"""The receiver's wandering error is measured from standstill fixes this far apart."""
-
-
-def receiver_error(drives: Sequence[PreparedDrive]) -> tuple[float, float]:
-    """(``Calibration.reference_noise_m``, ``reference_wander_m2_s``) of these drives'
-    receiver, from standstill fixes: the per-axis σ of the displacement between two
-    consecutive fixes, and how much the variance of the displacement between fixes
-    ``WANDER_LAG_S`` apart exceeds it, per second (a wandering error's 2σ²/τ; the crawl
-    at the ends of a standstill adds to it, so it errs on the large side)."""
-    short: list[float] = []
-    long: list[float] = []
-    for d in drives:
-        fixes = epoch_fixes(d, d.gps_east_m, d.gps_north_m)
-        still = [f if f is not None and m is not None and m.stationary else None
-                 for f, m in zip(fixes, d.motions, strict=True)]
-        for k in range(1, len(still)):
-            b = still[k]
-            if b is None:
-                continue
-            for lag, out in ((1, short), (round(WANDER_LAG_S / EPOCH_S), long)):
-                a = still[k - lag] if k >= lag else None
-                if a is not None and all(still[j] is not None for j in range(k - lag, k)):
-                    out += [b.east_m - a.east_m, b.north_m - a.north_m]
-    if len(short) <= 10 or len(long) <= 10:
-        return 0.0, 0.0
-    noise = float(np.std(short))
-    lag_s = round(WANDER_LAG_S / EPOCH_S) * EPOCH_S - EPOCH_S
-    return noise, max(0.0, (float(np.var(long)) - noise ** 2) / lag_s)
 
 
 @dataclass

@@ -14,12 +14,11 @@ from gpsguard_tools.calibrate import (
     clean_errors,
     consistency,
     gps_noise_m,
-    receiver_error,
-    reference_baseline_m,
     step_offsets,
 )
 from gpsguard_tools.prepare import fix_counts, refuse_sessions
 from gpsguard_tools.progress import bar
+from gpsguard_tools.receiver_noise import receiver_error, reference_baseline_m
 from gpsguard_tools.sessions import load_prepared
 
 
