@@ -11,9 +11,10 @@
 
 Training is deterministic (seeded, single-threaded torch on the CPU), so on the same torch
 build the model comes out bit-for-bit; the evaluation sessions (seeds 0–4) are never used.
-The bundled calibrations predate the consistency thresholds' tail bound (docs/calibrating.md):
-this command now writes calibrations from the bound, which differ from the bundled files, and
-Table 2 (docs/table2-*.md) was measured with the bundled files.
+The bundled hdd-like and consumer calibrations predate the consistency thresholds' tail bound
+(docs/calibrating.md): this command now writes calibrations from the bound, which differ from
+those two files, and their Table 2 (docs/table2-*.md) was measured with the bundled files.
+The phone calibration is this command's (docs/table2-phone.md).
 """
 
 from __future__ import annotations
