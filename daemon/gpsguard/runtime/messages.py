@@ -144,12 +144,9 @@ class FrameInbox:
             self.wake()
 
     def take(self) -> Iterator[tuple[can.Message, float]]:
-        """Every frame received so far, in order of arrival. Those that arrive while this is
-        iterated wait for the next take: a receive thread that hands frames over faster than
-        the loop takes them would otherwise keep the loop here, away from its deadlines and
-        its stop (the inbox then fills, and drops and counts what does not fit)."""
+        """Every frame received so far, and those that arrive while this is iterated."""
         frames = self._frames
-        for _ in range(len(frames)):
+        while frames:
             yield frames.popleft()
 
     def __len__(self) -> int:

@@ -200,13 +200,10 @@ class Daemon:
         return 0
 
     def _take_can(self) -> None:
-        """Every frame the receive thread has handed over so far, in order of arrival; once
-        ``stop()`` was called, the rest are left (the daemon is ending)."""
+        """Every frame the receive thread has handed over so far, in order of arrival."""
         self.gate.polled_s = self.link.polled_s
         for msg, receipt_s in self.inbox.take():
             self._on_can(msg, receipt_s)
-            if self._stop.is_set():
-                break
 
     def _handle(self, message: Message, t_s: float) -> None:
         match message:
