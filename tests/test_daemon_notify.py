@@ -15,10 +15,7 @@ import socket
 import subprocess
 import sys
 import threading
-from collections.abc import Iterator
 from pathlib import Path
-
-import pytest
 
 from gpsguard.runtime.notify import SystemdNotifier
 
@@ -35,16 +32,6 @@ dir = "{tmp}/state"
 """
 STOP_WITHIN_S = 5.0
 SEND_WITHIN_S = 2.0
-
-
-@pytest.fixture
-def notify_socket(tmp_path: Path) -> Iterator[tuple[socket.socket, str]]:
-    path = str(tmp_path / "notify.sock")
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    sock.bind(path)
-    sock.settimeout(60.0)
-    yield sock, path
-    sock.close()
 
 
 def fill(path: str) -> int:

@@ -8,7 +8,6 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -26,16 +25,6 @@ dir = "{tmp}/log"
 [state]
 dir = "{tmp}/state"
 """
-
-
-@pytest.fixture
-def notify_socket(tmp_path: Path) -> Iterator[tuple[socket.socket, str]]:
-    path = str(tmp_path / "notify.sock")
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    sock.bind(path)
-    sock.settimeout(60.0)
-    yield sock, path
-    sock.close()
 
 
 def write_config(tmp_path: Path, pty: str, extra: str = "", replace: tuple[str, str] = ("", "")) -> Path:
