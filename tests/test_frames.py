@@ -86,7 +86,7 @@ def test_status_round_trips() -> None:
     assert decoded.pop("CRC") == msg.data[0] == frame_crc(0x5A1, msg.data)
     assert decoded == {"COUNTER": 0, "STATE": DaemonState.GPS_UNAVAILABLE, "BAD_NMEA": 17,
                        "BAD_CAN": 1234, "DROPPED": 9, "GPS_FIX": 0, "ALARM_LATCHED": 1,
-                       "ALARM_STATE": 2, "LOG_LOST": 3, "crc_ok": True}
+                       "ALARM_STATE": 2, "RECEIVER_NOISY": 0, "LOG_LOST": 3, "crc_ok": True}
     assert msg.data[7] == 3  # byte 7, as docs/can-frames.md lays it out
 
 
@@ -94,6 +94,14 @@ def test_status_bytes_match_the_documented_example() -> None:
     msg = send_status(FrameCodec(), DaemonState.SPOOFING, bad_nmea=3, bad_can=0, dropped=0,
                       gps_fix=True, alarm_state=AlarmState.RAISED, log_lost=0)
     assert bytes(msg.data) == EXAMPLE_STATUS
+
+
+def test_status_flags_a_noisy_receiver_in_byte_6_bit_7() -> None:
+    codec = FrameCodec()
+    quiet = codec.status(DaemonState.OK, 0, 0, 0, True, AlarmState.CALM)
+    noisy = codec.status(DaemonState.OK, 0, 0, 0, True, AlarmState.CALM, receiver_noisy=True)
+    assert bytes(noisy.data)[6] ^ bytes(quiet.data)[6] == 0x80
+    assert codec.decode(noisy)["RECEIVER_NOISY"] == 1 and codec.decode(noisy)["crc_ok"]
 
 
 @pytest.mark.parametrize(("state", "code", "latched"), [

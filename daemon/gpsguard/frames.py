@@ -177,9 +177,11 @@ class FrameCodec:
         })
 
     def status(self, state: DaemonState, bad_nmea: int, bad_can: int, dropped: int,
-               gps_fix: bool, alarm_state: AlarmState, log_lost: int = 0) -> can.Message:
+               gps_fix: bool, alarm_state: AlarmState, log_lost: int = 0,
+               receiver_noisy: bool = False) -> can.Message:
         """GPSGUARD_STATUS: the counts since start saturate at their field's maximum;
-        ``ALARM_LATCHED`` follows ``alarm_state``."""
+        ``ALARM_LATCHED`` follows ``alarm_state``; ``receiver_noisy``: the receiver is
+        noisier than its profile (``receiver_watch``)."""
         return self._protected(STATUS, {
             "STATE": int(state),
             "BAD_NMEA": bad_nmea,
@@ -188,6 +190,7 @@ class FrameCodec:
             "GPS_FIX": int(gps_fix),
             "ALARM_LATCHED": int(alarm_state in LATCHED_STATES),
             "ALARM_STATE": ALARM_STATE_CODES[alarm_state],
+            "RECEIVER_NOISY": int(receiver_noisy),
             "LOG_LOST": log_lost,
         })
 

@@ -15,11 +15,8 @@ import numpy as np
 
 from gpsguard.core.monitor import GpsFix
 from gpsguard.core.reference import ReferenceConfig
+from gpsguard.receiver_watch import BASELINE_BIAS
 from gpsguard_tools.prepare import EPOCH_S, PreparedDrive, epoch_fixes
-
-BASELINE_BIAS = 1e-3
-"""The references learn from GPS displacement long enough that the noise makes its length
-too long by at most this fraction (about σ_d²/L², σ_d = √2 × the fix noise)."""
 
 
 def reference_baseline_m(drives: Sequence[PreparedDrive]) -> float:

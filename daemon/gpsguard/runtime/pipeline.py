@@ -68,6 +68,8 @@ class EpochResult:
     """The epoch's time on the daemon clock."""
     verdict: Verdict | None
     can_stale: bool
+    standstill: bool = False
+    """The car stood still (its speed sensor read 0) over every step since the previous fix."""
 
 
 class LivePipeline:
@@ -155,6 +157,7 @@ class LivePipeline:
         step = (end - start) / steps
         verdict = None
         stale = False
+        still = True
         for j in range(steps):
             t0 = start + j * step
             grid = [t0 + (i + 0.5) * (step / WINDOW_SAMPLES) for i in range(WINDOW_SAMPLES)]
@@ -163,9 +166,10 @@ class LivePipeline:
             fresh = bool(ok_v.all() and ok_w.all())
             stale = stale or not fresh
             motion = self.front_end.process(speed, yaw) if fresh else None
+            still = still and motion is not None and motion.stationary
             verdict = run_epoch(self.monitor, motion, self.predictor.predict_body,
                                 fix if j == steps - 1 else None)
-        return EpochResult(end, verdict, stale)
+        return EpochResult(end, verdict, stale, still)
 
     def _fix(self, epoch: GpsEpoch, t_fix: float, placed: PlacedEpoch) -> GpsFix | None:
         if not epoch.valid or epoch.lat_deg is None or epoch.lon_deg is None:

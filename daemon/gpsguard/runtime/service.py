@@ -27,6 +27,7 @@ from gpsguard.core.alarm import AlarmState
 from gpsguard.core.monitor import Verdict
 from gpsguard.frames import DaemonState, FrameCodec
 from gpsguard.nmea import GpsEpoch, NmeaReader
+from gpsguard.receiver_watch import NoiseWatch, expected_sigma_m
 from gpsguard.runtime.auto_profile import AutoProfile
 from gpsguard.runtime.can_gate import CanGate
 from gpsguard.runtime.can_input import CanDecoder
@@ -127,6 +128,9 @@ class Daemon:
         self.can_time = OffsetTracker()
         self.gate = CanGate(pipeline.can_ready)
         self.last_verdict: Verdict | None = None
+        self.noise_watch: NoiseWatch | None = None
+        """Is the receiver noisier than the profile in use (made at the first verdict, and
+        again when ``auto`` changes the profile)."""
         self.scheduler = Scheduler()
         timer = self.scheduler.timer
         self.status_timer = timer(schedule.status_period_s)
@@ -304,6 +308,7 @@ class Daemon:
 
     def _on_verdict(self, result: EpochResult, verdict: Verdict, epoch: GpsEpoch) -> None:
         self.last_verdict = verdict
+        self._watch_noise(result, verdict)
         transition = self.states.on_verdict(verdict, self.event_ids())
         context = {"gps": epoch, "t_s": result.t_s}
         if transition is None:
@@ -324,6 +329,25 @@ class Daemon:
                         verdict.t_s - event.onset_s, event.clear_reason)
             self._send(self._alert(verdict, active=False))
             self.recorder.clear(event, verdict, context)
+
+    def _watch_noise(self, result: EpochResult, verdict: Verdict) -> None:
+        """Said once when the receiver turns noisier than its profile, once when it is back."""
+        expected = expected_sigma_m(self.pipeline.monitor.detector.calibration.reference_noise_m)
+        if self.noise_watch is None or self.noise_watch.expected_m != expected:
+            self.noise_watch = NoiseWatch(expected)
+        report = self.noise_watch.observe(verdict.t_s, verdict.gps_en, result.standstill)
+        if report is None:
+            return
+        if report.noisy:
+            log.warning("receiver noisier than its profile: %s; false alarms are likely until a "
+                        "profile or a calibration that fits it is used (STATUS RECEIVER_NOISY)",
+                        report.text)
+        else:
+            log.info("receiver noise within its profile again: %s", report.text)
+
+    @property
+    def receiver_noisy(self) -> bool:
+        return self.noise_watch is not None and self.noise_watch.noisy
 
     def _periodic(self, now: float) -> None:
         if self.flush_timer.due(now):
@@ -382,11 +406,13 @@ class Daemon:
             # one line per change of what STATUS says: visible even while the bus is down
             log.info("state %s -> %s", self._reported.label, state.label)
             self._reported = state
+        if self.receiver_noisy:
+            note = "receiver noisier than its profile" + ("" if note is None else f"; {note}")
         self.notifier.status(status_text(state, self.states.event, self._onset_wall_s, note))
         return self.codec.status(state, self.nmea.stats.bad_sentences,
                                  self.decoder.bad_total, self.mailbox.dropped + self.inbox.dropped,
                                  self.states.gps_fix(self.clock.monotonic()),
-                                 self._alarm_state(), self.recorder.lost)
+                                 self._alarm_state(), self.recorder.lost, self.receiver_noisy)
 
     def _alarm_state(self) -> AlarmState:
         """The alarm machine's state after the last judged fix (calm before any)."""
