@@ -19,7 +19,7 @@ from gpsguard.frames import DaemonState, FrameCodec
 from gpsguard.runtime import assemble, can_gate
 from gpsguard.runtime.assemble import build_daemon
 from gpsguard.runtime.can_gate import CAN_BEHIND_MAX_S
-from gpsguard.runtime.service import Schedule
+from gpsguard.runtime.scheduler import Schedule
 from gpsguard_tools import demo
 from gpsguard_tools.demo import ScenarioResult, demo_config_text, run_events
 from gpsguard_tools.replay import Event, drive_events, gps_track

@@ -27,7 +27,8 @@ from gpsguard.runtime.gps_source import GPSD_SILENT_PERIODS, GpsdLink, GpsLink, 
 from gpsguard.runtime.notify import SystemdNotifier
 from gpsguard.runtime.pipeline import LivePipeline
 from gpsguard.runtime.recorder import FaultRecorder
-from gpsguard.runtime.service import Daemon, Schedule
+from gpsguard.runtime.scheduler import Schedule
+from gpsguard.runtime.service import Daemon
 from gpsguard.runtime.state import StateStore
 
 

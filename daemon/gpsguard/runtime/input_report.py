@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import can
 
@@ -17,6 +18,16 @@ from gpsguard.runtime.can_input import CanDecoder
 from gpsguard.runtime.can_link import controller_errors
 
 log = logging.getLogger("gpsguard")
+
+
+@dataclass
+class Counters:
+    """What went wrong, by name (``can_errors``, ``gps_link_lost``, ``send_errors``, …)."""
+
+    extra: dict[str, int] = field(default_factory=dict)
+
+    def count(self, name: str) -> None:
+        self.extra[name] = self.extra.get(name, 0) + 1
 
 
 class InputReport:

@@ -7,7 +7,7 @@ import math
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import can
 
@@ -18,6 +18,29 @@ from gpsguard.faultlog import FaultLog, FreezeFrame, can_mapping, file_identity,
 from gpsguard.runtime.events import CALM_AGAIN, Event
 
 SAMPLE_PERIOD_S = 0.1
+
+
+class Recorder(Protocol):
+    """The fault log side of the daemon (``gpsguard.faultlog``), as the loop uses it."""
+
+    def on_can(self, msg: can.Message, t_s: float) -> None: ...
+
+    def on_nmea(self, lines: tuple[str, ...], t_s: float) -> None: ...
+
+    def onset(self, event: Event, verdict: Verdict, context: dict[str, Any]) -> None: ...
+
+    def clear(self, event: Event, verdict: Verdict, context: dict[str, Any]) -> None: ...
+
+    def sample(self, event: Event, verdict: Verdict) -> None: ...
+
+    def poll(self, now_s: float) -> None: ...
+
+    def close(self) -> None: ...
+
+    @property
+    def lost(self) -> int:
+        """Records and freeze frames that could not be written so far (disk full)."""
+        ...
 
 
 class FaultRecorder:

@@ -15,17 +15,15 @@ deadlines on the daemon clock (``runtime.scheduler``).
 from __future__ import annotations
 
 import logging
-import math
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any, Protocol, assert_never
+from typing import assert_never
 
 import can
 
 from gpsguard.core.alarm import AlarmState
 from gpsguard.core.monitor import Verdict
-from gpsguard.frames import DaemonState, FrameCodec
+from gpsguard.frames import FrameCodec
 from gpsguard.nmea import GpsEpoch, NmeaReader
 from gpsguard.receiver_watch import NoiseWatch, expected_sigma_m
 from gpsguard.runtime.auto_profile import AutoProfile
@@ -33,9 +31,9 @@ from gpsguard.runtime.can_gate import CanGate
 from gpsguard.runtime.can_input import CanDecoder
 from gpsguard.runtime.can_link import CanLink
 from gpsguard.runtime.clock import Clock
-from gpsguard.runtime.events import Event, StateTracker
+from gpsguard.runtime.events import StateTracker
 from gpsguard.runtime.gps_source import GpsSource
-from gpsguard.runtime.input_report import InputReport
+from gpsguard.runtime.input_report import Counters, InputReport
 from gpsguard.runtime.messages import (
     CanFailed,
     CanRecovered,
@@ -52,49 +50,16 @@ from gpsguard.runtime.messages import (
 )
 from gpsguard.runtime.notify import SystemdNotifier, status_text
 from gpsguard.runtime.pipeline import EpochResult, LivePipeline, PlacedEpoch
+from gpsguard.runtime.publisher import Publisher
+from gpsguard.runtime.recorder import Recorder
 from gpsguard.runtime.scheduler import Schedule, Scheduler
 from gpsguard.runtime.state import AdaptiveState, StateStore
 from gpsguard.runtime.timebase import OffsetTracker
-
-__all__ = ["Counters", "Daemon", "Recorder", "Schedule", "status_text"]
 
 log = logging.getLogger("gpsguard")
 
 CAN_DRAIN_S = 0.25
 """The longest the inbox goes untaken while no GPS epoch arrives (a GPS outage)."""
-
-
-class Recorder(Protocol):
-    """The fault log side of the daemon (``gpsguard.faultlog``), as the loop uses it."""
-
-    def on_can(self, msg: can.Message, t_s: float) -> None: ...
-
-    def on_nmea(self, lines: tuple[str, ...], t_s: float) -> None: ...
-
-    def onset(self, event: Event, verdict: Verdict, context: dict[str, Any]) -> None: ...
-
-    def clear(self, event: Event, verdict: Verdict, context: dict[str, Any]) -> None: ...
-
-    def sample(self, event: Event, verdict: Verdict) -> None: ...
-
-    def poll(self, now_s: float) -> None: ...
-
-    def close(self) -> None: ...
-
-    @property
-    def lost(self) -> int:
-        """Records and freeze frames that could not be written so far (disk full)."""
-        ...
-
-
-@dataclass
-class Counters:
-    """What went wrong, by name (``can_errors``, ``gps_link_lost``, ``send_errors``, …)."""
-
-    extra: dict[str, int] = field(default_factory=dict)
-
-    def count(self, name: str) -> None:
-        self.extra[name] = self.extra.get(name, 0) + 1
 
 
 class Daemon:
@@ -114,7 +79,6 @@ class Daemon:
         self.gps = gps
         self.pipeline = pipeline
         self.decoder = decoder
-        self.codec = codec
         self.recorder = recorder
         self.clock = clock
         self.notifier = notifier
@@ -124,6 +88,7 @@ class Daemon:
         self.nmea = NmeaReader()
         self.states = StateTracker(gps_stale_s)
         self.counters = Counters()
+        self.publisher = Publisher(self.link.send, codec, notifier, self.counters.count)
         self.inputs = InputReport(self.nmea.stats, decoder, self.counters.count)
         self.can_time = OffsetTracker()
         self.gate = CanGate(pipeline.can_ready)
@@ -141,8 +106,6 @@ class Daemon:
         self.watchdog_timer = (timer(schedule.watchdog_period_s)
                                if schedule.watchdog_period_s is not None else None)
         self._gps_restart = False
-        self._send_failing = False
-        self._reported = DaemonState.STARTING
         self._onset_wall_s: float | None = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -321,13 +284,13 @@ class Daemon:
                         "consistency %.1f", event.event_id, event.attack.label,
                         verdict.displacement_error_m, verdict.score, verdict.consistency_score)
             self._onset_wall_s = self.clock.wall()
-            self._send(self._alert(verdict, active=True))
+            self._alert(verdict, active=True)
             self.alert_timer.start(self.clock.monotonic() + self.alert_timer.period_s)
             self.recorder.onset(event, verdict, context)
         else:
             log.warning("spoofing cleared %s after %.1f s: %s", event.event_id,
                         verdict.t_s - event.onset_s, event.clear_reason)
-            self._send(self._alert(verdict, active=False))
+            self._alert(verdict, active=False)
             self.recorder.clear(event, verdict, context)
 
     def _watch_noise(self, result: EpochResult, verdict: Verdict) -> None:
@@ -364,13 +327,13 @@ class Daemon:
             self.drain_timer.advance(now)
         if self.alert_timer.due(now):
             if self.states.event is not None and self.last_verdict is not None:
-                self._send(self._alert(self.last_verdict, active=True))
+                self._alert(self.last_verdict, active=True)
                 self.alert_timer.advance(now)
             else:
                 self.alert_timer.stop()
         if self.status_timer.due(now):
             self.states.tick(now)
-            self._send(self._status())
+            self.publisher.send(self._status())
             self.status_timer.advance(now)
         if self.state_timer.due(now):
             self._save_state()
@@ -391,43 +354,20 @@ class Daemon:
             n, mu, sigma = self.pipeline.monitor.detector.dbscan.state()
             self.state_store.save(AdaptiveState(n, mu, sigma))
 
-    def _alert(self, verdict: Verdict, active: bool) -> can.Message:
+    def _alert(self, verdict: Verdict, active: bool) -> None:
         attack = self.states.event.attack if self.states.event is not None else verdict.attack
-        # the frame saturates large values itself; a NaN (no estimate) goes out as 0
-        disp, speed, eps, score = (v if math.isfinite(v) else 0.0 for v in (
-            verdict.displacement_error_m, verdict.speed_error_mps, verdict.epsilon_m, verdict.score))
-        return self.codec.alert(attack, disp, speed, eps, score, active, verdict.alarm_state)
+        self.publisher.alert(attack, verdict, active)
 
     def _status(self) -> can.Message:
         state, note = self.states.state, None
         if self.profile is not None:
             state, note = self.profile.shown(state)
-        if state != self._reported:
-            # one line per change of what STATUS says: visible even while the bus is down
-            log.info("state %s -> %s", self._reported.label, state.label)
-            self._reported = state
-        if self.receiver_noisy:
-            note = "receiver noisier than its profile" + ("" if note is None else f"; {note}")
-        self.notifier.status(status_text(state, self.states.event, self._onset_wall_s, note))
-        return self.codec.status(state, self.nmea.stats.bad_sentences,
-                                 self.decoder.bad_total, self.mailbox.dropped + self.inbox.dropped,
-                                 self.states.gps_fix(self.clock.monotonic()),
-                                 self._alarm_state(), self.recorder.lost, self.receiver_noisy)
+        return self.publisher.status(
+            state, note, self.states.event, self._onset_wall_s, self.nmea.stats.bad_sentences,
+            self.decoder.bad_total, self.mailbox.dropped + self.inbox.dropped,
+            self.states.gps_fix(self.clock.monotonic()), self._alarm_state(), self.recorder.lost,
+            self.receiver_noisy)
 
     def _alarm_state(self) -> AlarmState:
         """The alarm machine's state after the last judged fix (calm before any)."""
         return self.last_verdict.alarm_state if self.last_verdict is not None else AlarmState.CALM
-
-    def _send(self, msg: can.Message) -> None:
-        try:
-            self.link.send(msg)
-        except (can.CanError, OSError) as exc:
-            self.counters.count("send_errors")
-            if not self._send_failing:  # once per outage: STATUS and ALERT keep trying
-                log.error("cannot send %s: %s", hex(msg.arbitration_id), exc)
-                self._send_failing = True
-            return
-        if self._send_failing:
-            log.warning("CAN send recovered")
-            self._send_failing = False
-
