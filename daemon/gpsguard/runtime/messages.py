@@ -121,7 +121,7 @@ class Mailbox:
 
 
 class FrameInbox:
-    """CAN frames stamped on receipt, taken by the loop all at once, in order of arrival."""
+    """CAN frames stamped on receipt, taken by the loop in batches, in order of arrival."""
 
     def __init__(self, now: Callable[[], float], wake: Callable[[], None],
                  limit: int = QUEUE_LIMIT) -> None:
@@ -144,9 +144,13 @@ class FrameInbox:
             self.wake()
 
     def take(self) -> Iterator[tuple[can.Message, float]]:
-        """Every frame received so far, and those that arrive while this is iterated."""
+        """Every frame received so far, in order of arrival. Those that arrive while this is
+        iterated wait for the next take (the loop goes round again at once while any wait):
+        a receive thread that hands frames over faster than the loop takes them would
+        otherwise keep the loop here, away from its deadlines and its stop (the inbox then
+        fills, and drops and counts what does not fit)."""
         frames = self._frames
-        while frames:
+        for _ in range(len(frames)):
             yield frames.popleft()
 
     def __len__(self) -> int:

@@ -153,7 +153,10 @@ class Daemon:
                     self.inbox.wake_on_frame = bool(self.gate)
                 now = self.clock.monotonic()
                 wake_s = min(self.scheduler.next_s(), self.gate.wake_s(now))
-                got = self.mailbox.get(max(0.0, wake_s - now) / self.clock.rate)
+                # frames left from a take (they came while it ran) are taken at once: no frame
+                # wakes the loop unless an epoch waits, so they would sit there unseen
+                wait_s = 0.0 if len(self.inbox) else max(0.0, wake_s - now) / self.clock.rate
+                got = self.mailbox.get(wait_s)
                 if got is not None:
                     self._take_can()
                     self._handle(*got)
@@ -167,10 +170,13 @@ class Daemon:
         return 0
 
     def _take_can(self) -> None:
-        """Every frame the receive thread has handed over so far, in order of arrival."""
+        """Every frame the receive thread has handed over so far, in order of arrival; once
+        ``stop()`` was called, the rest are left (the daemon is ending)."""
         self.gate.polled_s = self.link.polled_s
         for msg, receipt_s in self.inbox.take():
             self._on_can(msg, receipt_s)
+            if self._stop.is_set():
+                break
 
     def _handle(self, message: Message, t_s: float) -> None:
         match message:
