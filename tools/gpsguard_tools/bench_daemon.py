@@ -14,7 +14,7 @@ afterwards; the daemon's code knows nothing of it), all on the daemon's own cloc
 - ``assembled``: the main loop has parsed the epoch (``_on_epoch``);
 - ``started``: the epoch's CAN data is there and processing starts (``_process``);
 - ``verdict``: the pipeline's Verdict reaches ``_on_verdict``;
-- ``sent``: each ALERT/STATUS frame is handed to ``bus.send`` (``_send``); the demo's listener
+- ``sent``: each ALERT/STATUS frame is handed to ``bus.send`` (``Publisher.send``); the demo's listener
   stamps its arrival on the bus.
 
 CPU is the daemon's own threads (main loop, serial reader, CAN receiver) read from their
@@ -82,10 +82,12 @@ def _nmea_key(data: bytes) -> int:
 def _instrumented(probe: _Probe, stamp_epochs: bool = True) -> Iterator[None]:
     """Wrap the Daemon's methods in this process (restored on exit): ``run`` to find the
     daemon and its thread, and with ``stamp_epochs`` the rest, to stamp every epoch."""
+    from gpsguard.runtime.publisher import Publisher
     from gpsguard.runtime.service import Daemon
 
-    names = ("run", "_on_epoch", "_process", "_on_verdict", "_send")
+    names = ("run", "_on_epoch", "_process", "_on_verdict")
     original = {name: getattr(Daemon, name) for name in names}
+    original_send = Publisher.send
 
     def run(self: Any) -> int:
         probe.daemon, probe.loop_thread = self, threading.current_thread()
@@ -110,13 +112,16 @@ def _instrumented(probe: _Probe, stamp_epochs: bool = True) -> Iterator[None]:
             probe.transitions.append(("onset" if before is None else "clear", key))
 
     def send(self: Any, msg: Any) -> None:
-        probe.sent.append((msg.arbitration_id, self.clock.monotonic()))
-        original["_send"](self, msg)
+        probe.sent.append((msg.arbitration_id, probe.daemon.clock.monotonic()))
+        original_send(self, msg)
 
     wrapped: dict[str, Callable[..., Any]] = {"run": run}
-    if stamp_epochs:
-        wrapped.update(_on_epoch=on_epoch, _process=process, _on_verdict=on_verdict, _send=send)
-    with patched(Daemon, wrapped):
+    if not stamp_epochs:
+        with patched(Daemon, wrapped):
+            yield
+        return
+    wrapped.update(_on_epoch=on_epoch, _process=process, _on_verdict=on_verdict)
+    with patched(Daemon, wrapped), patched(Publisher, {"send": send}):
         yield
 
 
