@@ -181,7 +181,8 @@ def calibration_from_dict(section: dict[str, Any], where: str) -> Calibration:
         if not getattr(cal, key) > 0:
             raise CalibrationFileError(f"{where}.{key}: must be positive")
     for key in ("mu0_m", "moving_speed_mps", "step_revert_s", "reference_baseline_m",
-                "reference_noise_m", "reference_wander_m2_s"):
+                "reference_noise_m", "reference_wander_m2_s", "quantum_north_m",
+                "quantum_east_m"):
         if getattr(cal, key) < 0:
             raise CalibrationFileError(f"{where}.{key}: must not be negative")
     return cal

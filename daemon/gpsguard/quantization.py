@@ -5,7 +5,8 @@ steps of 11.1 m north. NMEA gives minutes (``ddmm.mmmm``), so every NMEA positio
 the grid of its printed minute decimals: with 4 of them, 1e-4′ (0.19 m north), the format's
 resolution, not a coarse receiver. ``position_steps`` finds, per axis, the coarsest
 decimal grid of degrees or of minutes, down to about 1 cm, that nearly every distinct
-latitude (longitude) lies on. Pure: numbers in, numbers out.
+latitude (longitude) lies on; ``fixes_quantum`` what of it the error model carries
+(``core.quantum``). Pure: numbers in, numbers out.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gpsguard.core.geo import EARTH_RADIUS_M
+from gpsguard.core.quantum import PositionQuantum
 
 MIN_DISTINCT = 8
 """Distinct values an axis needs before its grid is told: a handful of values on a fine grid
@@ -131,6 +133,39 @@ def axis_grid(values_deg: ArrayLike) -> tuple[Grid | None, int]:
     if distinct.size < MIN_DISTINCT:
         return None, int(distinct.size)
     return next((g for g in GRIDS if g.fits(distinct)), None), int(distinct.size)
+
+
+def fix_interval_s(t_s: ArrayLike) -> float:
+    """The median interval between consecutive fix times (s; NaN for fewer than two)."""
+    t = np.asarray(t_s, dtype=np.float64)
+    return float(np.median(np.diff(t))) if t.size >= 2 else math.nan
+
+
+def error_quantum(steps: PositionSteps, interval_s: float) -> PositionQuantum | None:
+    """The grid the error model carries (``core.quantum``) for fixes on ``steps`` every
+    ``interval_s``: the axes on a grid of at least ``FORMAT_RESOLUTION_M`` (a finer one, the
+    format's resolution, adds at most (1 m)²/12 to a receiver's metres of error and is left
+    out, so full-precision and NMEA-printed positions judge alike); None: none such."""
+    north, east = (m if m is not None and m >= FORMAT_RESOLUTION_M else 0.0
+                   for m in (steps.north_m, steps.east_m))
+    if (north == 0.0 and east == 0.0) or not interval_s > 0.0:
+        return None
+    return PositionQuantum(north, east, interval_s)
+
+
+def fixes_quantum(lat_deg: ArrayLike, lon_deg: ArrayLike, t_s: ArrayLike
+                  ) -> tuple[PositionSteps, PositionQuantum | None]:
+    """The grid of a run of fixes (degrees, times in s) and what the error model carries of
+    it: the one measurement the offline tools (per session) and the daemon (its first
+    fixes) both make."""
+    steps = position_steps(lat_deg, lon_deg)
+    return steps, error_quantum(steps, fix_interval_s(t_s))
+
+
+def quantum_text(quantum: PositionQuantum) -> str:
+    """What the log and gps-check say the error model carries."""
+    north, east = quantum.sigma_m
+    return f"in the error model: σ = q/√12 = {north:.2f} m north, {east:.2f} m east per fix"
 
 
 def position_steps(lat_deg: ArrayLike, lon_deg: ArrayLike) -> PositionSteps:

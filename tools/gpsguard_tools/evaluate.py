@@ -37,6 +37,7 @@ from gpsguard.artifacts import (
 )
 from gpsguard.core.build import build_monitor, paper_calibration
 from gpsguard.core.predictor import DeadReckoningPredictor, Predictor
+from gpsguard.core.quantum import PositionQuantum
 from gpsguard_tools import attacks, hdd
 from gpsguard_tools.clean_alarms import CleanAlarm, list_alarms
 from gpsguard_tools.metrics import run_metrics
@@ -114,18 +115,23 @@ class Rows:
         """The calibration's ε0 = k·σ0, what stealthy-drift stays under."""
         return self.cal_mlp.epsilon_sigmas * self.cal_mlp.sigma0_m
 
-    def build(self) -> dict[str, tuple[str, Callable[[], EpochMonitor]]]:
-        """Row name → (predictor key, monitor factory)."""
+    def build(self, quantum: PositionQuantum | None = None
+              ) -> dict[str, tuple[str, Callable[[], EpochMonitor]]]:
+        """Row name → (predictor key, monitor factory), for a session whose positions sit on
+        the grid ``quantum`` (``PreparedDrive.quantum``)."""
         from gpsguard_tools.baselines import chi2_gate_monitor
 
+        q = quantum
         return {
             "gpsguard": ("mlp", lambda: build_monitor(self.cal_mlp, "gpsguard",
-                                                      self.consistency_mlp)),
-            "gpsguard-epoch": ("mlp", lambda: build_monitor(self.cal_mlp, "gpsguard-epoch")),
+                                                      self.consistency_mlp, q)),
+            "gpsguard-epoch": ("mlp", lambda: build_monitor(self.cal_mlp, "gpsguard-epoch",
+                                                            quantum=q)),
             "paper": ("mlp", lambda: build_monitor(self.cal_paper, "paper")),
-            "static-only": ("mlp", lambda: build_monitor(self.cal_mlp, "static-only")),
+            "static-only": ("mlp", lambda: build_monitor(self.cal_mlp, "static-only",
+                                                         quantum=q)),
             "dead-reckoning": ("dead-reckoning",
-                               lambda: build_monitor(self.cal_dr, "gpsguard-epoch")),
+                               lambda: build_monitor(self.cal_dr, "gpsguard-epoch", quantum=q)),
             "chi2-gate": ("dead-reckoning", lambda: chi2_gate_monitor(self.gps_noise_m)),
         }
 
@@ -171,7 +177,7 @@ def run_task(setup: EvalSetup, session_index: int, path: str, attack: str) -> Ta
     """All repeats of one attack (or the clean run) on one session, every row."""
     rows = _ROWS.setdefault(setup, Rows(setup))
     prepared, bodies = _session(path, rows)
-    factories = rows.build()
+    factories = rows.build(prepared.quantum)
     clean = epoch_fixes(prepared, prepared.gps_east_m, prepared.gps_north_m)
     has_fix = np.array([f is not None for f in clean])
     clean_en = _en(clean)

@@ -26,7 +26,9 @@ from gpsguard.core.monitor import GpsFix, Verdict
 from gpsguard.core.motion import EpochMotion, FrontEndConfig, MotionFrontEnd
 from gpsguard.core.placement import AS_IS_S, Drop, EpochMover, EpochPlacer, PlacementCounts
 from gpsguard.core.predictor import Predictor
+from gpsguard.core.quantum import PositionQuantum
 from gpsguard.errors import BadInputError
+from gpsguard.quantization import fixes_quantum
 from gpsguard_tools.drive import Drive
 
 EPOCH_S = WINDOW_SAMPLES * GRID_DT_S
@@ -62,6 +64,9 @@ class PreparedDrive:
     """Per fix: its time minus its epoch's."""
     placement: PlacementCounts
     """What placing did with every fix read."""
+    quantum: PositionQuantum | None = None
+    """The grid the fixes' positions sit on, as the error model carries it
+    (``gpsguard.quantization.fixes_quantum``; None: none)."""
 
     @property
     def attack_epoch_s(self) -> float:
@@ -101,8 +106,9 @@ def prepare_drive(drive: Drive, front_end: FrontEndConfig | None = None) -> Prep
         fe.process(speed_e[k], yaw_e[k]) if ok[k] else None for k in range(n_epochs)]
     sensor_speed = np.where(ok, speed_e.mean(axis=1), np.nan)
     period = float(np.median(np.diff(gps_t)))
+    _, quantum = fixes_quantum(drive.lat_deg[kept], drive.lon_deg[kept], gps_t)
     return PreparedDrive(drive.name, frame, t0, epoch_t, motions, gps_t, east, north, period,
-                         sensor_speed, fix_epoch, fix_offset, counts)
+                         sensor_speed, fix_epoch, fix_offset, counts, quantum)
 
 
 def sensor_gap_s(t_s: NDArray[np.float64]) -> float:

@@ -1,6 +1,9 @@
 """The one place a monitor is built: from a predictor's calibration, its consistency
 calibration and a mode. Pure: it takes loaded objects and reads no file.
 
+A receiver's position grid (``core.quantum.PositionQuantum``, measured from its fixes) is
+carried into the calibration's error model here, for every mode but ``paper``.
+
 Modes: ``gpsguard`` (the per-epoch checks, the consistency horizons and the latched alarm;
 needs the consistency calibration), ``gpsguard-epoch`` (the per-epoch checks alone),
 ``static-only`` (those with a static threshold), ``paper`` (the method as published:
@@ -23,13 +26,24 @@ from gpsguard.core.monitor import (
     Monitor,
     MonitorConfig,
 )
+from gpsguard.core.quantum import PositionQuantum, quantized_calibration, quantized_consistency
 
 MODES = ("gpsguard", "gpsguard-epoch", "static-only", "paper", "observing")
 
 
 def build_monitor(calibration: Calibration, mode: str = "gpsguard",
-                  consistency: ConsistencyCalibration | None = None) -> Monitor:
-    """A fresh monitor of ``mode`` on ``calibration`` (the predictor's section)."""
+                  consistency: ConsistencyCalibration | None = None,
+                  quantum: PositionQuantum | None = None) -> Monitor:
+    """A fresh monitor of ``mode`` on ``calibration`` (the predictor's section); with the
+    receiver's position grid ``quantum`` carried into its error model (``core.quantum``;
+    what the calibration's own grid already holds is not added twice), except in ``paper``
+    mode, the method as published."""
+    extra = (None if quantum is None or mode == "paper"
+             else quantum.beyond(calibration.quantum_north_m, calibration.quantum_east_m))
+    if extra is not None:
+        calibration = quantized_calibration(calibration, extra)
+        if consistency is not None:
+            consistency = quantized_consistency(consistency, extra)
     if mode == "gpsguard":
         return Monitor(Detector(calibration), config=GPSGUARD_LATCHED, consistency=consistency)
     if mode == "gpsguard-epoch":

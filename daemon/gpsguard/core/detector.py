@@ -63,6 +63,11 @@ class Calibration:
     """Longest a clean position step took to jump back (a multipath jump of a consumer
     receiver), with margin; 0 = every step is an alarm at once (none seen in calibration).
     See ``Monitor``: the latched monitor holds a step's alarm back this long."""
+    quantum_north_m: float = 0.0
+    quantum_east_m: float = 0.0
+    """The grid step (m) of the calibration drives' positions north and east, already in
+    every figure above (0: not quantized); a receiver's own grid adds what lies beyond it
+    (``core.quantum``)."""
 
 
 class AdaptiveDbscan:

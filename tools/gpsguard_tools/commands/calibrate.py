@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
+from typing import Any
 
 from gpsguard.artifacts import bundled_path, load_model, save_calibration
 from gpsguard.core.predictor import DeadReckoningPredictor, Predictor
@@ -16,7 +17,7 @@ from gpsguard_tools.calibrate import (
     gps_noise_m,
     step_offsets,
 )
-from gpsguard_tools.prepare import fix_counts, refuse_sessions
+from gpsguard_tools.prepare import PreparedDrive, fix_counts, refuse_sessions
 from gpsguard_tools.progress import bar
 from gpsguard_tools.receiver_noise import receiver_error, reference_baseline_m
 from gpsguard_tools.sessions import load_prepared
@@ -61,6 +62,25 @@ def print_false_alarms(name: str, predictions: dict[str, dict[str, float]],
                  "tail's threshold"))
 
 
+def quantum_seen(drives: list[PreparedDrive]) -> dict[str, float]:
+    """The position grid every calibration drive's figures hold, per axis (the finest over the
+    drives: a drive off every grid holds none), as the calibration's ``quantum_north_m`` and
+    ``quantum_east_m``; empty when there is none, so an unquantized calibration is as before."""
+    north = min((d.quantum.north_m if d.quantum is not None else 0.0) for d in drives)
+    east = min((d.quantum.east_m if d.quantum is not None else 0.0) for d in drives)
+    return {k: v for k, v in (("quantum_north_m", north), ("quantum_east_m", east)) if v > 0}
+
+
+def quantum_metadata(drives: list[PreparedDrive], seen: dict[str, float]) -> dict[str, Any]:
+    """Each calibration drive's position grid (m; None: none carried) and the one the
+    calibration holds."""
+    return {"sessions": {d.name: None if d.quantum is None else
+                         {"north_m": d.quantum.north_m, "east_m": d.quantum.east_m}
+                         for d in drives},
+            "north_m": seen.get("quantum_north_m", 0.0),
+            "east_m": seen.get("quantum_east_m", 0.0)}
+
+
 def run(args: argparse.Namespace) -> int:
     drives = load_prepared(args.sessions, args.quiet)
     baseline = reference_baseline_m(drives)
@@ -91,6 +111,9 @@ def run(args: argparse.Namespace) -> int:
                 sections[predictor.name]["reference_baseline_m"] = baseline
                 sections[predictor.name]["reference_noise_m"] = receiver[0]
                 sections[predictor.name]["reference_wander_m2_s"] = receiver[1]
+    seen = quantum_seen(drives)
+    for predictor in predictors:
+        sections[predictor.name].update(seen)
     noise = gps_noise_m(errors_by_name["dead-reckoning"])
     for predictor in predictors:
         errors = errors_by_name[predictor.name]
@@ -109,7 +132,8 @@ def run(args: argparse.Namespace) -> int:
         "model": str(model_path.name),
         "gps_noise_m": noise,
         "predictors": sections,
-        "metadata": {"false_alarms": predictions, "target_per_hour": args.target_per_hour},
+        "metadata": {"false_alarms": predictions, "target_per_hour": args.target_per_hour,
+                     "position_quantum": quantum_metadata(drives, seen)},
     }
     save_calibration(document, args.out)
     for name, section in sections.items():
@@ -132,5 +156,9 @@ def run(args: argparse.Namespace) -> int:
               + (f"; along-track against the odometer: {o['noise_m']:.2f} m + "
                  f"{100 * o['distance_sigma']:.3f} % of distance"
                  if (o := c.get("odometer")) is not None else ""))
+    if seen:
+        print(f"calibration drives' positions in steps of {seen.get('quantum_north_m', 0.0):.1f} m "
+              f"north, {seen.get('quantum_east_m', 0.0):.1f} m east: in these figures already "
+              "(a receiver's grid adds only what lies beyond it)")
     print(f"wrote {args.out}")
     return 0

@@ -9,7 +9,7 @@ against the odometer (``along``); ``HorizonLimits`` each horizon's thresholds;
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 
 def wander_var_m2(sigma_m: float, tau_s: float, age_s: float) -> float:
@@ -51,6 +51,11 @@ class ErrorModel:
     def markov_var_m2(self, age_s: float) -> float:
         """Variance (m², per axis) the wandering error adds between fixes ``age_s`` apart."""
         return wander_var_m2(self.markov_sigma_m, self.markov_tau_s, age_s)
+
+    def with_fix_variance(self, variance_m2: float) -> ErrorModel:
+        """This model with ``variance_m2`` (m², per axis) more in every fix's error (a
+        receiver's position quantization, ``core.quantum``)."""
+        return replace(self, gps_noise_m=math.sqrt(self.gps_noise_m ** 2 + variance_m2))
 
     def track_sigma_m(self, distance_m: float) -> float:
         return math.sqrt(2.0 * self.gps_noise_m ** 2
