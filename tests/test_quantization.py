@@ -122,7 +122,8 @@ def test_gps_check_reports_a_logger_that_rounds_to_four_decimals_of_a_degree(
         for k, (a, b) in enumerate(zip(_rounded(lat, 1e-4), _rounded(lon, 1e-4), strict=True))))
     assert main(["gps-check", str(capture)]) == 0
     text = capsys.readouterr().out.splitlines()
-    assert text[3] == "positions in steps of 1e-4°: 11.1 m north, 7.4 m east"
+    assert text[3] == ("positions in steps of 1e-4°: 11.1 m north, 7.4 m east; in the error "
+                       "model: σ = q/√12 = 3.21 m north, 2.14 m east per fix")
     # the same receiver unrounded: no line about steps
     capture.write_text("".join(
         format_rmc(start + timedelta(seconds=k), a, b, 14.0, 0.0)

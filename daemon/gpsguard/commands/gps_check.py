@@ -21,9 +21,15 @@ from pathlib import Path
 from typing import Any, BinaryIO, Protocol
 
 from gpsguard.commands.argtypes import fraction, positive_float, positive_int
+from gpsguard.core.quantum import PositionQuantum
 from gpsguard.errors import BadInputError, NoInputError, UnavailableError
 from gpsguard.nmea import SECONDS_PER_DAY, GpsEpoch, NmeaReader
-from gpsguard.quantization import PositionSteps, position_steps
+from gpsguard.quantization import (
+    FORMAT_RESOLUTION_M,
+    PositionSteps,
+    fixes_quantum,
+    quantum_text,
+)
 from gpsguard.receiver_profile import choose_profile
 
 CHUNK_BYTES = 4096
@@ -104,11 +110,25 @@ def bad_rate(reader: NmeaReader) -> float | None:
     return bad / total if total else None
 
 
-def epoch_steps(epochs: list[GpsEpoch]) -> PositionSteps:
-    """The grid the valid fixes' positions sit on (``gpsguard.quantization``)."""
-    fixes = [(e.lat_deg, e.lon_deg) for e in epochs
+def epoch_steps(epochs: list[GpsEpoch]) -> tuple[PositionSteps, PositionQuantum | None]:
+    """The grid the valid fixes' positions sit on and what the error model carries of it,
+    measured as the daemon does (``gpsguard.quantization.fixes_quantum``)."""
+    fixes = [(e.utc_time_s, e.lat_deg, e.lon_deg) for e in epochs
              if e.valid and e.lat_deg is not None and e.lon_deg is not None]
-    return position_steps([f[0] for f in fixes], [f[1] for f in fixes])
+    times: list[float] = []
+    for utc_s, _, _ in fixes:  # receiver times, unwrapped over midnight
+        times.append(utc_s if not times else
+                     times[-1] + (utc_s - fixes[len(times) - 1][0]) % SECONDS_PER_DAY)
+    return fixes_quantum([f[1] for f in fixes], [f[2] for f in fixes], times)
+
+
+def _steps_dict(steps: PositionSteps, quantum: PositionQuantum | None) -> dict[str, Any] | None:
+    if steps.text() is None:
+        return None
+    return dict(steps.as_dict(), error_model=None if quantum is None else {
+        "north_m": quantum.north_m, "east_m": quantum.east_m,
+        "sigma_north_m": quantum.sigma_m[0], "sigma_east_m": quantum.sigma_m[1],
+        "fix_interval_s": quantum.fix_interval_s, "text": quantum_text(quantum)})
 
 
 def summarize(reader: NmeaReader, epochs: list[GpsEpoch]) -> dict[str, Any]:
@@ -117,7 +137,7 @@ def summarize(reader: NmeaReader, epochs: list[GpsEpoch]) -> dict[str, Any]:
     learnt = reader.learnt_types
     gaps = find_gaps(epochs, reader.rate_hz)
     rate = bad_rate(reader)
-    steps = epoch_steps(epochs)
+    steps, quantum = epoch_steps(epochs)
     return {
         "epochs": stats.epochs,
         "valid_fixes": stats.valid_fixes,
@@ -136,7 +156,7 @@ def summarize(reader: NmeaReader, epochs: list[GpsEpoch]) -> dict[str, Any]:
         "late_sentences": stats.late_sentences,
         "untimed_epochs": stats.untimed_epochs,
         "epoch_sentence_types": sorted(learnt) if learnt is not None else None,
-        "position_steps": steps.as_dict() if steps.text() is not None else None,
+        "position_steps": _steps_dict(steps, quantum),
         "auto_profile": choose_profile(epochs).as_dict(),
     }
 
@@ -174,7 +194,10 @@ def _print_text(source: str, summary: dict[str, Any], epochs: list[GpsEpoch], re
           f"{' '.join(learnt) if learnt else 'not learnt yet'}")
     steps = summary["position_steps"]
     if steps is not None:
-        print(steps["text"])
+        model = steps["error_model"]
+        print(steps["text"] + (f"; {model['text']}" if model is not None else
+                               "; not in the error model (finer than "
+                               f"{FORMAT_RESOLUTION_M:g} m)"))
     auto = summary["auto_profile"]
     print(f"auto profile: {auto['profile']} ({auto['rule']}: {auto['reason']}; decided after "
           f"{auto['fixes']} valid fixes)")

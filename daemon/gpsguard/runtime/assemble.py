@@ -18,6 +18,7 @@ from gpsguard.config import Config
 from gpsguard.core.build import build_monitor
 from gpsguard.core.monitor import Monitor
 from gpsguard.core.predictor import MlpPredictor
+from gpsguard.core.quantum import PositionQuantum
 from gpsguard.faultlog import new_event_id
 from gpsguard.frames import FrameCodec
 from gpsguard.runtime.auto_profile import AutoProfile, DetectorParts
@@ -26,6 +27,7 @@ from gpsguard.runtime.clock import Clock
 from gpsguard.runtime.gps_source import GPSD_SILENT_PERIODS, GpsdLink, GpsLink, GpsSource, SerialLink
 from gpsguard.runtime.notify import SystemdNotifier
 from gpsguard.runtime.pipeline import LivePipeline
+from gpsguard.runtime.quantum_watch import QuantumWatch
 from gpsguard.runtime.recorder import FaultRecorder
 from gpsguard.runtime.service import Daemon, Schedule
 from gpsguard.runtime.state import StateStore
@@ -45,11 +47,13 @@ def detector_parts(config: Config) -> tuple[MlpPredictor, Monitor, Path]:
     return parts.model, parts.monitor, parts.calibration_path
 
 
-def profile_parts(config: Config, profile: str) -> DetectorParts:
-    """One loaded profile's detector, with a fresh monitor for ``detector.mode``."""
+def profile_parts(config: Config, profile: str,
+                  quantum: PositionQuantum | None = None) -> DetectorParts:
+    """One loaded profile's detector, with a fresh monitor for ``detector.mode`` (with the
+    receiver's position grid ``quantum`` in its error model)."""
     files = config.loaded.detectors[profile]
     mode = "paper" if config.detector.mode == "paper" else "gpsguard"
-    monitor = build_monitor(files.calibration, mode, files.consistency)
+    monitor = build_monitor(files.calibration, mode, files.consistency, quantum)
     return DetectorParts(profile, files.model, monitor, files.calibration_path,
                          files.calibration_sha256)
 
@@ -77,6 +81,23 @@ def auto_profile(config: Config, pipeline: LivePipeline, recorder: FaultRecorder
         store.identity = state_identity(config, parts)
 
     return AutoProfile({p: profile_parts(config, p) for p in config.loaded.detectors}, use)
+
+
+def quantum_watch(config: Config, pipeline: LivePipeline, recorder: FaultRecorder,
+                  auto: AutoProfile | None) -> QuantumWatch:
+    """The grid watch, and what carrying a grid changes: the detector in use (and with
+    ``auto``, every profile's, so the one chosen later carries it too)."""
+
+    def carry(quantum: PositionQuantum) -> None:
+        if auto is not None:
+            auto.parts = {p: profile_parts(config, p, quantum) for p in auto.parts}
+            if auto.choice is not None:
+                auto.use(auto.parts[auto.choice.profile])
+            return
+        parts = profile_parts(config, config.loaded.initial, quantum)
+        pipeline.monitor = recorder.monitor = parts.monitor
+
+    return QuantumWatch(carry)
 
 
 def open_bus(config: Config, decoder: CanDecoder) -> can.BusABC:
@@ -114,10 +135,11 @@ def build_daemon(config: Config, bus: can.BusABC, clock: Clock, watchdog_usec: s
                         state_period_s=config.state.save_interval_s)
     store = StateStore(config.state.dir, state_identity(config, parts))
     gps = gps if gps is not None else gps_source(config, clock)
+    auto = auto_profile(config, pipeline, recorder, store)
     return Daemon(bus, gps, pipeline, decoder, codec, recorder, clock,
                   SystemdNotifier(notify_socket), config.gps.stale_after_s, schedule,
                   lambda: new_event_id(clock.wall()), store, lambda: open_bus(config, decoder),
-                  auto_profile(config, pipeline, recorder, store))
+                  auto, quantum_watch(config, pipeline, recorder, auto))
 
 
 def systemd_environment() -> tuple[str | None, str | None]:

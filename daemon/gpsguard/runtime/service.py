@@ -51,6 +51,7 @@ from gpsguard.runtime.messages import (
 )
 from gpsguard.runtime.notify import SystemdNotifier, status_text
 from gpsguard.runtime.pipeline import EpochResult, LivePipeline, PlacedEpoch
+from gpsguard.runtime.quantum_watch import QuantumWatch
 from gpsguard.runtime.scheduler import Schedule, Scheduler
 from gpsguard.runtime.state import AdaptiveState, StateStore
 from gpsguard.runtime.timebase import OffsetTracker
@@ -104,7 +105,7 @@ class Daemon:
                  notifier: SystemdNotifier, gps_stale_s: float, schedule: Schedule,
                  event_ids: Callable[[], str], state_store: StateStore | None = None,
                  reopen_bus: Callable[[], can.BusABC] | None = None,
-                 profile: AutoProfile | None = None) -> None:
+                 profile: AutoProfile | None = None, quantum: QuantumWatch | None = None) -> None:
         self.mailbox = Mailbox(clock.monotonic)
         self.inbox = FrameInbox(clock.monotonic, lambda: self.mailbox.put(CanWake()))
         self.link = CanLink(bus, reopen_bus, self.inbox.on_message_received,
@@ -120,6 +121,7 @@ class Daemon:
         self.event_ids = event_ids
         self.state_store = state_store
         self.profile = profile  # detector.profile = "auto": chooses the detector from the first fixes
+        self.quantum = quantum  # the receiver's position grid, carried into the error model
         self.nmea = NmeaReader()
         self.states = StateTracker(gps_stale_s)
         self.counters = Counters()
@@ -270,6 +272,8 @@ class Daemon:
 
     def _on_epoch(self, epoch: GpsEpoch) -> None:
         self.recorder.on_nmea(epoch.raw_lines, epoch.receive_s)
+        if self.quantum is not None:
+            self.quantum.observe(epoch)
         if self.profile is not None and self.profile.pending and not self._choose(self.profile, epoch):
             return
         placed = self.pipeline.place(epoch, after_link_loss=self._gps_restart)
@@ -378,6 +382,9 @@ class Daemon:
         state, note = self.states.state, None
         if self.profile is not None:
             state, note = self.profile.shown(state)
+        grid = self.quantum.status_note() if self.quantum is not None else None
+        if grid is not None:
+            note = grid if note is None else f"{note}; {grid}"
         if state != self._reported:
             # one line per change of what STATUS says: visible even while the bus is down
             log.info("state %s -> %s", self._reported.label, state.label)
