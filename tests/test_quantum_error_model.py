@@ -17,6 +17,7 @@ from gpsguard.core.build import build_monitor
 from gpsguard.core.monitor import Monitor
 from gpsguard.core.quantum import PositionQuantum
 from gpsguard.quantization import METRES_PER_DEG, fixes_quantum
+from gpsguard_tools.commands.calibrate import quantum_metadata, quantum_seen
 from gpsguard_tools.prepare import epoch_fixes, monitor_verdicts, predict_bodies, prepare_drive
 from gpsguard_tools.synth import as_logged, synthesize_drive
 
@@ -58,8 +59,17 @@ def test_a_quantized_drive_carries_q2_over_12_per_fix_and_its_bound_on_the_extre
     bound = math.hypot(q.north_m, q.east_m)
     assert c1.displacement_threshold_m == pytest.approx(c0.displacement_threshold_m + bound)
     assert c1.speed_threshold_mps == pytest.approx(c0.speed_threshold_mps + bound / 1.0)
-    assert c1.epsilon_sigmas * c1.sigma0_m == pytest.approx(c0.epsilon_sigmas * c0.sigma0_m
-                                                           + bound)
+    # the adaptive check starts from the mean and σ of the quantized error's length: what the
+    # grid adds to them, drawn here (seeded) for a Gaussian clean error of the same moments
+    rng = np.random.default_rng(7)
+    n = 400_000
+    clean = rng.normal(0.0, math.sqrt((c0.mu0_m ** 2 + c0.sigma0_m ** 2) / 2.0), (n, 2))
+    grid = np.column_stack([q.north_m * (rng.random(n) - rng.random(n)),
+                            q.east_m * (rng.random(n) - rng.random(n))])
+    length, length0 = np.hypot(*(clean + grid).T), np.hypot(*clean.T)
+    assert c1.mu0_m == pytest.approx(c0.mu0_m + length.mean() - length0.mean(), rel=0.03)
+    assert c1.sigma0_m == pytest.approx(math.sqrt(c0.sigma0_m ** 2 + length.var()
+                                                  - length0.var()), rel=0.03)
     # the filter the learning reference runs is given the wider receiver error too
     assert quantized.reference.config.receiver_noise_m == c1.reference_noise_m
 
@@ -109,9 +119,23 @@ def test_the_calibrations_own_grid_is_not_counted_twice() -> None:
     assert same.detector.calibration == plain.detector.calibration
     assert same.consistency is not None and plain.consistency is not None
     assert same.consistency.calibration == plain.consistency.calibration
+    # the same 1e-4° grid a few km further north: its metres east differ a little
+    nearby = build_monitor(seen, "gpsguard", consistency, PositionQuantum(11.1, 7.41, 1.0))
+    assert nearby.detector.calibration == plain.detector.calibration
     # a coarser receiver adds only what lies beyond: √(q² − q_cal²) per axis
     coarser = build_monitor(seen, "gpsguard", consistency, PositionQuantum(22.2, 7.4, 1.0))
     assert coarser.consistency is not None
     extra = (22.2 ** 2 - 11.1 ** 2) / 12.0
     assert coarser.consistency.calibration.model.gps_noise_m ** 2 == pytest.approx(
         consistency.model.gps_noise_m ** 2 + extra)
+
+
+def test_calibrate_records_the_grid_its_drives_held() -> None:
+    quantized = [prepare_drive(as_logged(synthesize_drive(SEED + i, 1.0, "phone"), None,
+                                         QUANTUM_DEG)) for i in range(2)]
+    seen = quantum_seen(quantized)
+    assert seen["quantum_north_m"] == pytest.approx(METRES_PER_DEG * QUANTUM_DEG)
+    assert 0.0 < seen["quantum_east_m"] < seen["quantum_north_m"]
+    assert quantum_metadata(quantized, seen)["sessions"][quantized[0].name] is not None
+    # a drive on no grid holds none: an unquantized calibration is written as before
+    assert quantum_seen([*quantized, prepare_drive(synthesize_drive(SEED, 1.0, "phone"))]) == {}
