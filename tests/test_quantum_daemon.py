@@ -79,3 +79,23 @@ def test_the_daemon_on_an_unquantized_receiver_keeps_its_detector(auto_daemon: D
     model_path, calibration_path = bundled_artifacts("phone")
     assert monitor.detector.calibration == load_calibration(calibration_path,
                                                             load_model(model_path))
+
+
+def test_while_the_grid_cannot_be_told_the_quantized_fixes_are_held_and_status_says_so(
+        auto_daemon: Daemon) -> None:
+    drive = as_logged(synthesize_drive(SEED, 1.0, "phone"), None, QUANTUM_DEG)
+    _feed(auto_daemon, drive, 12.0)  # standing at the start: a handful of grid points
+    watch = auto_daemon.quantum
+    assert watch is not None and not watch.told and watch.holding
+    assert auto_daemon.pipeline.placer.counts.placed == 0  # none placed to be judged
+    auto_daemon._status()
+    assert auto_daemon.notifier.status_text is not None
+    assert auto_daemon.notifier.status_text.startswith("starting: profile phone (auto); "
+                                                       "telling the position grid (")
+
+
+def test_a_full_precision_receiver_is_never_held(auto_daemon: Daemon) -> None:
+    _feed(auto_daemon, synthesize_drive(SEED, 1.0, "phone"), 12.0)
+    watch = auto_daemon.quantum
+    assert watch is not None and watch.held_epochs == 0
+    assert auto_daemon.pipeline.placer.counts.placed > 0

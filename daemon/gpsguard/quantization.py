@@ -135,6 +135,20 @@ def axis_grid(values_deg: ArrayLike) -> tuple[Grid | None, int]:
     return next((g for g in GRIDS if g.fits(distinct)), None), int(distinct.size)
 
 
+def on_a_carried_grid(lat_deg: ArrayLike, lon_deg: ArrayLike) -> bool:
+    """Whether every distinct latitude and every distinct longitude so far lies on a grid the
+    error model would carry (``FORMAT_RESOLUTION_M`` or coarser), however few they are: a
+    full-precision or NMEA-printed position lies on one by chance once in 500 or in 10 (per
+    value and axis), a rounded one always."""
+    carried = [g for g in GRIDS if g.step_deg * METRES_PER_DEG >= FORMAT_RESOLUTION_M]
+    for values in (lat_deg, lon_deg):
+        v = np.asarray(values, dtype=np.float64)
+        distinct = np.unique(v[np.isfinite(v)])
+        if distinct.size == 0 or not any(g.fits(distinct) for g in carried):
+            return False
+    return True
+
+
 def fix_interval_s(t_s: ArrayLike) -> float:
     """The median interval between consecutive fix times (s; NaN for fewer than two)."""
     t = np.asarray(t_s, dtype=np.float64)

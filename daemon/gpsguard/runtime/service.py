@@ -276,6 +276,10 @@ class Daemon:
             self.quantum.observe(epoch)
         if self.profile is not None and self.profile.pending and not self._choose(self.profile, epoch):
             return
+        if self.quantum is not None and self.quantum.holding:
+            if epoch.has_position:
+                self.states.on_fix(epoch.receive_s)  # a fix, though not judged: STATUS says starting
+            return
         placed = self.pipeline.place(epoch, after_link_loss=self._gps_restart)
         if epoch.has_position and not placed.dropped:
             # the GPS has a fix now, even while the epoch waits for its CAN frames
@@ -385,6 +389,8 @@ class Daemon:
         grid = self.quantum.status_note() if self.quantum is not None else None
         if grid is not None:
             note = grid if note is None else f"{note}; {grid}"
+        if self.quantum is not None and self.quantum.holding and state is DaemonState.OK:
+            state = DaemonState.STARTING
         if state != self._reported:
             # one line per change of what STATUS says: visible even while the bus is down
             log.info("state %s -> %s", self._reported.label, state.label)
