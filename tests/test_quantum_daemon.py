@@ -99,3 +99,23 @@ def test_a_full_precision_receiver_is_never_held(auto_daemon: Daemon) -> None:
     watch = auto_daemon.quantum
     assert watch is not None and watch.held_epochs == 0
     assert auto_daemon.pipeline.placer.counts.placed > 0
+
+
+def test_a_configured_profile_carries_the_grid_too(tmp_path: Path) -> None:
+    (tmp_path / "gpsguard.toml").write_text(
+        demo_config_text(tmp_path, "test-quantum-fixed", "/dev/null")
+        + '\n[detector]\nprofile = "phone"\n')
+    bus = can.Bus(interface="virtual", channel="test-quantum-fixed", receive_own_messages=False)
+    try:
+        daemon = build_daemon(load_config(tmp_path / "gpsguard.toml"), bus, SystemClock())
+        assert daemon.profile is None
+        before = daemon.pipeline.monitor
+        _feed(daemon, as_logged(synthesize_drive(SEED, 1.0, "phone"), None, QUANTUM_DEG), 60.0)
+        assert daemon.quantum is not None and daemon.quantum.quantum is not None
+        _, offline = phone_monitors()
+        monitor = daemon.pipeline.monitor
+        assert monitor is not before and daemon.recorder.monitor is monitor  # type: ignore[attr-defined]
+        assert monitor.detector.calibration.speed_threshold_mps == pytest.approx(
+            offline.detector.calibration.speed_threshold_mps, rel=1e-5)
+    finally:
+        bus.shutdown()
