@@ -23,7 +23,7 @@ import can
 
 from gpsguard.core.alarm import AlarmState
 from gpsguard.core.monitor import Verdict
-from gpsguard.frames import FrameCodec
+from gpsguard.frames import DaemonState, FrameCodec
 from gpsguard.nmea import GpsEpoch, NmeaReader
 from gpsguard.receiver_watch import NoiseWatch, expected_sigma_m
 from gpsguard.runtime.auto_profile import AutoProfile
@@ -51,6 +51,7 @@ from gpsguard.runtime.messages import (
 from gpsguard.runtime.notify import SystemdNotifier, status_text
 from gpsguard.runtime.pipeline import EpochResult, LivePipeline, PlacedEpoch
 from gpsguard.runtime.publisher import Publisher
+from gpsguard.runtime.quantum_watch import QuantumWatch
 from gpsguard.runtime.recorder import Recorder
 from gpsguard.runtime.scheduler import Schedule, Scheduler
 from gpsguard.runtime.state import AdaptiveState, StateStore
@@ -70,7 +71,7 @@ class Daemon:
                  notifier: SystemdNotifier, gps_stale_s: float, schedule: Schedule,
                  event_ids: Callable[[], str], state_store: StateStore | None = None,
                  reopen_bus: Callable[[], can.BusABC] | None = None,
-                 profile: AutoProfile | None = None) -> None:
+                 profile: AutoProfile | None = None, quantum: QuantumWatch | None = None) -> None:
         self.mailbox = Mailbox(clock.monotonic)
         self.inbox = FrameInbox(clock.monotonic, lambda: self.mailbox.put(CanWake()))
         self.link = CanLink(bus, reopen_bus, self.inbox.on_message_received,
@@ -85,6 +86,7 @@ class Daemon:
         self.event_ids = event_ids
         self.state_store = state_store
         self.profile = profile  # detector.profile = "auto": chooses the detector from the first fixes
+        self.quantum = quantum  # the receiver's position grid, carried into the error model
         self.nmea = NmeaReader()
         self.states = StateTracker(gps_stale_s)
         self.counters = Counters()
@@ -243,7 +245,13 @@ class Daemon:
 
     def _on_epoch(self, epoch: GpsEpoch) -> None:
         self.recorder.on_nmea(epoch.raw_lines, epoch.receive_s)
+        if self.quantum is not None:
+            self.quantum.observe(epoch)
         if self.profile is not None and self.profile.pending and not self._choose(self.profile, epoch):
+            return
+        if self.quantum is not None and self.quantum.holding:
+            if epoch.has_position:
+                self.states.on_fix(epoch.receive_s)  # a fix, though not judged: STATUS says starting
             return
         placed = self.pipeline.place(epoch, after_link_loss=self._gps_restart)
         if epoch.has_position and not placed.dropped:
@@ -368,6 +376,11 @@ class Daemon:
         state, note = self.states.state, None
         if self.profile is not None:
             state, note = self.profile.shown(state)
+        grid = self.quantum.status_note() if self.quantum is not None else None
+        if grid is not None:
+            note = grid if note is None else f"{note}; {grid}"
+        if self.quantum is not None and self.quantum.holding and state is DaemonState.OK:
+            state = DaemonState.STARTING
         return self.publisher.status(
             state, note, self.states.event, self._onset_wall_s, self.nmea.stats.bad_sentences,
             self.decoder.bad_total, self.mailbox.dropped + self.inbox.dropped,
