@@ -3,6 +3,7 @@ the watch on its own, and the daemon end to end over python-can's virtual bus.""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from pathlib import Path
 
@@ -17,7 +18,15 @@ from gpsguard.receiver_watch import (
     NoiseWatch,
     expected_sigma_m,
 )
-from gpsguard_tools.demo import demo_config_text, run_events
+from gpsguard_tools.demo import (
+    DEMO_MINUTES,
+    DEMO_SEED,
+    demo_config_text,
+    run_events,
+    run_scenario,
+    script_attacks,
+)
+from gpsguard_tools.drive import Drive
 from gpsguard_tools.replay import drive_events
 from gpsguard_tools.replay_cli import attacked_track
 from gpsguard_tools.synth import synthesize_drive
@@ -82,17 +91,16 @@ def test_a_cm_level_profile_expects_at_most_the_cm_level_bound() -> None:
 
 
 def _run(tmp_path: Path, drive_profile: str, detector_profile: str) -> list[int]:
-    """A half-minute drive of ``drive_profile``'s receiver (it starts at rest; this seed's
-    consumer receiver shows 0.55 m per axis between fixes there) into the daemon configured
-    with ``detector_profile``: STATUS's RECEIVER_NOISY flags."""
-    drive = synthesize_drive(4121, 0.5, drive_profile)
+    """A 5-minute drive of ``drive_profile``'s receiver (it starts and stops at rest) into
+    the daemon configured with ``detector_profile``: STATUS's RECEIVER_NOISY flags."""
+    drive = synthesize_drive(61000, 5.0, drive_profile)
     track = attacked_track(drive, [], None)
 
     def config(channel: str, port: str, out: Path) -> str:
         return demo_config_text(out, channel, port) + (
             f'\n[detector]\nprofile = "{detector_profile}"\n')
 
-    result = run_events(tmp_path, 5.0, config, drive_events(drive, track, FrameCodec()), [],
+    result = run_events(tmp_path, 20.0, config, drive_events(drive, track, FrameCodec()), [],
                         announce=False)
     return [int(s["RECEIVER_NOISY"]) for _, s in result.capture.status]
 
@@ -114,3 +122,24 @@ def test_the_daemon_reports_a_receiver_noisier_than_its_profile(
     assert len(warned) == int(noisy), warned
     if noisy:
         assert "x the profile's" in warned[0] and "STATUS RECEIVER_NOISY" in warned[0]
+
+
+def _first_s(drive: Drive, seconds: float) -> Drive:
+    end = float(drive.gps_t_s[0]) + seconds
+    gps, speed, yaw = drive.gps_t_s <= end, drive.speed_t_s <= end, drive.yaw_t_s <= end
+    return dataclasses.replace(drive, gps_t_s=drive.gps_t_s[gps], lat_deg=drive.lat_deg[gps],
+                               lon_deg=drive.lon_deg[gps], speed_t_s=drive.speed_t_s[speed],
+                               speed_kmh=drive.speed_kmh[speed], yaw_t_s=drive.yaw_t_s[yaw],
+                               yaw_rate_dps_cw=drive.yaw_rate_dps_cw[yaw])
+
+
+def test_a_fake_drive_off_while_the_car_stands_is_the_spoofer_not_the_receiver(
+        tmp_path: Path) -> None:
+    # the demo's stop attack: the GPS drives off (its speed ramping up) while the car stands;
+    # the detector calls it a stop, and the watch leaves those displacements out
+    drive = synthesize_drive(DEMO_SEED, DEMO_MINUTES)
+    stop = next(s for s in script_attacks(drive) if s.kind == "stop")
+    drive = _first_s(drive, stop.onset_s - float(drive.gps_t_s[0]) + 40.0)
+    result = run_scenario(tmp_path, 20.0, drive, [stop], announce=False)
+    assert [o.detected_s is not None for o in result.outcomes] == [True]
+    assert {int(s["RECEIVER_NOISY"]) for _, s in result.capture.status} == {0}

@@ -11,9 +11,11 @@ calibration that fits the receiver — something to tell the user (a warning in 
 STATUS), not a spoofing alarm. It is reported clear again below ``CLEAR_RATIO`` (hysteresis: a
 borderline receiver does not flap).
 
-The σ is robust (the median absolute displacement / 0.6745): a multipath jump at a standstill
-is one large displacement among many, not more noise; it makes the watch slower to warn than
-the calibration's plain σ, never quicker.
+The σ is robust, the median absolute deviation of each axis's displacements from their median
+/ 0.6745: a multipath jump at a standstill is one large displacement among many, not more noise
+(it makes the watch slower to warn than the calibration's plain σ, never quicker); and a GPS
+that moves steadily while the car stands (a spoofer's "stop" attack, an alarm of its own) shifts
+the median, not the spread around it.
 """
 
 from __future__ import annotations
@@ -81,7 +83,7 @@ class NoiseWatch:
         self.noisy = False
         self.last: NoiseReport | None = None
         """The latest figures (None until ``MIN_PAIRS`` standstill displacements were seen)."""
-        self._values: deque[float] = deque(maxlen=2 * WINDOW_PAIRS)
+        self._values: deque[tuple[float, float]] = deque(maxlen=WINDOW_PAIRS)
         self._t_s: float | None = None
 
     def observe(self, t_s: float, displacement_en: tuple[float, float], standstill: bool
@@ -93,11 +95,12 @@ class NoiseWatch:
             return None
         if not all(math.isfinite(v) for v in displacement_en):
             return None
-        self._values.extend(displacement_en)
-        pairs = len(self._values) // 2
+        self._values.append(displacement_en)
+        pairs = len(self._values)
         if pairs < MIN_PAIRS:
             return None
-        sigma = float(np.median(np.abs(np.fromiter(self._values, float)))) / MAD_TO_SIGMA
+        d = np.array(self._values)
+        sigma = float(np.median(np.abs(d - np.median(d, axis=0)))) / MAD_TO_SIGMA
         self.last = NoiseReport(self.noisy, sigma, self.expected_m, pairs)
         ratio = sigma / self.expected_m
         if ratio > NOISY_RATIO and not self.noisy or ratio < CLEAR_RATIO and self.noisy:

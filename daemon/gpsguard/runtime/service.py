@@ -22,6 +22,7 @@ from typing import assert_never
 import can
 
 from gpsguard.core.alarm import AlarmState
+from gpsguard.core.detector import AttackType
 from gpsguard.core.monitor import Verdict
 from gpsguard.frames import DaemonState, FrameCodec
 from gpsguard.nmea import GpsEpoch, NmeaReader
@@ -312,7 +313,10 @@ class Daemon:
         expected = expected_sigma_m(self.pipeline.monitor.detector.calibration.reference_noise_m)
         if self.noise_watch is None or self.noise_watch.expected_m != expected:
             self.noise_watch = NoiseWatch(expected)
-        report = self.noise_watch.observe(verdict.t_s, verdict.gps_en, result.standstill)
+        # a GPS that a stop alarm holds (driving off while the car stands) is the spoofer's,
+        # not the receiver's noise
+        report = self.noise_watch.observe(verdict.t_s, verdict.gps_en, result.standstill
+                                          and verdict.latched is not AttackType.STOP)
         if report is None:
             return
         if report.noisy:
