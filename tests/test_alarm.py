@@ -19,8 +19,8 @@ from gpsguard.core.detector import AttackType, Decision
 
 DT_S = 0.1
 POLICY = AlarmPolicy(hold_clear_epochs=3, latching=True, confirm_score=1.5, agree_s=0.3,
-                     clear_z=3.0)
-"""Marginal onsets confirmed; an alarm clears after the GPS agrees for 0.3 s."""
+                     clear_z=3.0, horizons=2)
+"""Marginal onsets confirmed; an alarm clears after the GPS agrees for 0.3 s; two horizons."""
 STEPS = replace(POLICY, step_revert_s=2.0, step_tolerance_m=1.0, confirm_score=0.0)
 """A receiver whose steps jump back: steps held for 2 s."""
 EPOCH = AlarmPolicy(hold_clear_epochs=3)
@@ -40,6 +40,10 @@ class Fix:
     """The 10 s horizon's z over its threshold (over 1: its alarm)."""
     track_m: float | None = 0.5
     """The fix's distance from the track dead-reckoned from the onset (None: no track)."""
+    bound_m: float = 0.0
+    """What the track's own error explains (m): its age has grown it past ``track_m``."""
+    judged: int = 1
+    """Horizons judged (``POLICY`` has two: both judged, the history is rebuilt)."""
 
 
 CALM = Fix()
@@ -54,12 +58,16 @@ HELD_OFFSET = Fix(track_m=8.0)
 UNTRACKED = Fix(track_m=None)
 """Calm, and no track to check against (none existed at the onset)."""
 UNTRACKED_CLEAR = replace(CLEAR, track_m=None)
+DRIFTED = Fix(track_m=8.0, bound_m=10.0)
+"""Calm, off the track, and within the track's own bound: it cannot tell any more."""
+REBUILT = Fix(judged=2)
+"""Calm, every horizon judged again."""
 
 
-def _result(z: float) -> ConsistencyResult:
+def _result(z: float, judged: int = 1) -> ConsistencyResult:
     h = HorizonResult(10.0, 10.0, 10.0 * z, 10.0, 100.0, 0.0, z, 0.0, 1.0,
                       (100.0, 0.0), (100.0, 0.0))
-    return ConsistencyResult((h,), z, 10.0, "z" if z > 0 else "")
+    return ConsistencyResult((h,) * judged, z, 10.0, "z" if z > 0 else "")
 
 
 class Run:
@@ -80,10 +88,10 @@ class Run:
             if fix.track_m is None:
                 return None
             return TrackAgreement(fix.track_m <= TRACK_TOLERANCE_M, fix.track_m,
-                                  TRACK_TOLERANCE_M)
+                                  TRACK_TOLERANCE_M, fix.bound_m, 60.0)
 
         def horizons(jump_en: tuple[float, float]) -> ConsistencyResult:
-            return _result(fix.horizon_z)
+            return _result(fix.horizon_z, fix.judged)
 
         latching = self.machine.policy.latching
         return self.machine.update(Evidence(self.t_s, DT_S, decision, attack, fix.error_en,
@@ -97,6 +105,8 @@ class Run:
 
 RAISED = [CLEAR, CALM, CALM, OFF_TRACK]
 """A per-epoch alarm whose per-epoch hold has run out while the GPS is off the track."""
+UNVERIFIED = [*RAISED, DRIFTED, DRIFTED, DRIFTED]
+"""…whose disagreement the track's own bound then covers for agree_s: unverified."""
 
 TRANSITIONS: list[tuple[str, AlarmPolicy, list[Fix], Fix, AlarmState, str]] = [
     # (name, policy, fixes to reach the state, the fix, the next state, in its clear reason)
@@ -125,6 +135,28 @@ TRANSITIONS: list[tuple[str, AlarmPolicy, list[Fix], Fix, AlarmState, str]] = [
      AlarmState.RAISED, ""),
     ("raised: a held offset the track tells stays", POLICY, [*RAISED, *[HELD_OFFSET] * 50],
      HELD_OFFSET, AlarmState.RAISED, ""),
+    ("raised: the track's bound covers it, not yet for agree_s", POLICY, RAISED, DRIFTED,
+     AlarmState.RAISED, ""),
+    ("raised: the track's bound covers it for agree_s, unverified", POLICY,
+     [*RAISED, DRIFTED, DRIFTED], DRIFTED, AlarmState.UNVERIFIED,
+     "unverified: the dead-reckoned track, 60 s old, can no longer tell the gps"),
+    ("raised: covered, but the per-epoch checks flag", POLICY, [*RAISED, DRIFTED, DRIFTED],
+     replace(DRIFTED, score=4.0), AlarmState.RAISED, ""),
+    ("raised: covered, but the horizons fail", POLICY, [*RAISED, DRIFTED, DRIFTED],
+     replace(DRIFTED, horizon_z=3.5), AlarmState.RAISED, ""),
+    ("raised: a held offset beyond the track's bound stays", POLICY,
+     [*RAISED, *[replace(HELD_OFFSET, bound_m=5.0)] * 50], replace(HELD_OFFSET, bound_m=5.0),
+     AlarmState.RAISED, ""),
+    ("unverified: stays while the horizons rebuild", POLICY, UNVERIFIED, CALM,
+     AlarmState.UNVERIFIED, ""),
+    ("unverified: every horizon judged again, calm", POLICY, [*UNVERIFIED, CALM], REBUILT,
+     AlarmState.CALM, ""),
+    ("unverified: the per-epoch checks flag, raised again", POLICY, UNVERIFIED, CLEAR,
+     AlarmState.RAISED, ""),
+    ("unverified: the fresh horizons flag, raised again", POLICY, UNVERIFIED, HORIZON,
+     AlarmState.RAISED, ""),
+    ("unverified: a marginal anomaly is pending", POLICY, UNVERIFIED, MARGINAL,
+     AlarmState.PENDING, ""),
     ("raised with no track: held while the per-epoch hold carries it", POLICY,
      [UNTRACKED_CLEAR, UNTRACKED], UNTRACKED, AlarmState.RAISED, ""),
     ("raised with no track: the per-epoch hold running out clears", POLICY,
@@ -162,3 +194,19 @@ def test_losing_the_track_drops_the_alarm() -> None:
     assert run.machine.drop()
     assert run.machine.state is AlarmState.CALM and run.machine.alarm is AttackType.NONE
     assert not run.machine.drop()
+
+
+def test_an_unverified_alarm_pending_again_returns_to_unverified() -> None:
+    run = Run(POLICY)
+    run.feed_all([*UNVERIFIED, MARGINAL])
+    assert run.feed(CALM).state is AlarmState.PENDING  # the hold carries the marginal onset
+    run.feed_all([CALM, CALM])
+    assert run.machine.state is AlarmState.UNVERIFIED
+
+
+def test_losing_the_track_ends_unverified() -> None:
+    run = Run(POLICY)
+    run.feed_all(UNVERIFIED)
+    assert run.machine.state is AlarmState.UNVERIFIED
+    assert not run.machine.drop()  # no alarm was up
+    assert run.machine.state is AlarmState.CALM

@@ -12,12 +12,14 @@ import pytest
 
 from gpsguard.artifacts import (
     CalibrationFileError,
+    bundled_artifacts,
     bundled_path,
     consistency_from_dict,
     load_calibration,
     load_consistency,
     load_model,
 )
+from gpsguard.core.alarm import AlarmState
 from gpsguard.core.consistency import (
     ConsistencyCalibration,
     ConsistencyCheck,
@@ -263,3 +265,56 @@ def test_an_alarm_raised_before_any_track_keeps_the_per_epoch_exit(
     assert verdicts[-1].alarm == stays_raised
     if not stays_raised:
         assert alarmed[-1] < onset + 1.0
+
+
+
+@pytest.mark.parametrize("profile, seed, onset_s", [("phone", 1013, 269.0),
+                                                     ("consumer", 53008, 123.6)])
+def test_a_clean_alarm_whose_track_has_drifted_goes_unverified(profile: str, seed: int,
+                                                               onset_s: float) -> None:
+    """Clean synthetic drives (``gpsguard synth --seed 1`` session 13, phone; ``--seed 53``
+    session 8, consumer) on which the horizons raise a false alarm against a track that has
+    drifted (the MEMS gyro, the receiver's wander): the GPS never rejoins it, and the alarm
+    used to stay raised to the drive's end. The track's own bound covers the disagreement,
+    the per-epoch checks are calm: the alarm leaves ``raised`` for ``unverified`` within
+    30 s, with the track's age and bound, and the drive ends with no alarm."""
+    drive = prepare_drive(synthesize_drive(seed, 10.0, profile))
+    model_path, calibration_path = bundled_artifacts(profile)
+    model = load_model(model_path)
+    monitor = Monitor(Detector(load_calibration(calibration_path, model)),
+                      config=GPSGUARD_LATCHED,
+                      consistency=load_consistency(calibration_path, model))
+    fixes = epoch_fixes(drive, drive.gps_east_m, drive.gps_north_m)
+    verdicts = [v for _, _, v in monitor_verdicts(monitor, drive, predict_bodies(drive, model),
+                                                  fixes)]
+    t0 = drive.t0_s
+    onset = next(v for v in verdicts if v.alarm)
+    assert onset.t_s - t0 == pytest.approx(onset_s, abs=0.5)
+    left = next(v for v in verdicts if v.t_s > onset.t_s and not v.alarm)
+    assert left.alarm_state is AlarmState.UNVERIFIED and left.t_s - onset.t_s < 30.0
+    assert left.cleared is not None and left.cleared.startswith("unverified")
+    assert "dead-reckoned track" in left.cleared and "within its bound" in left.cleared
+    assert not any(v.alarm for v in verdicts if v.t_s > left.t_s)
+    assert verdicts[-1].alarm_state is AlarmState.CALM
+
+
+def test_a_held_offset_stays_raised_while_the_track_can_tell_it() -> None:
+    """The GPS jumps 8 m north at 60 s and holds it: the track's own bound
+    (``LatchedTrack.sigma_m`` × ``clear_sigmas``) stays below the offset for a minute and
+    more, and the alarm stays raised all that time, never unverified."""
+    monitor = latched_monitor()
+    verdicts = straight_drive(monitor, 200.0,
+                              lambda t: (0.0, 8.0) if t > 60.0 else (0.0, 0.0))
+    onset = next(v for v in verdicts if v.alarm)
+    assert 60.0 < onset.t_s < 61.0
+    model, sigmas = LIMITS.model, ConsistencyConfig().clear_sigmas
+
+    def bound_m(age_s: float) -> float:  # the straight drive's track: D = v·a, L = v·a²/2
+        d, lever = SPEED_MPS * age_s, 0.5 * SPEED_MPS * age_s ** 2
+        return sigmas * math.sqrt(model.track_sigma_m(d) ** 2
+                                  + (model.bias_sigma_rps * lever) ** 2)
+
+    told = [v for v in verdicts if v.t_s >= onset.t_s and bound_m(v.t_s - 60.0) < 7.0]
+    assert told[-1].t_s > onset.t_s + 60.0
+    assert all(v.alarm and v.alarm_state in (AlarmState.RAISED, AlarmState.CLEARING)
+               for v in told)

@@ -12,6 +12,7 @@ from gpsguard.artifacts import bundled_path
 from gpsguard.core.alarm import AlarmState
 from gpsguard.core.detector import AttackType
 from gpsguard.frames import (
+    ALARM_STATE_CODES,
     ALERT,
     STATUS,
     CounterChecker,
@@ -98,13 +99,25 @@ def test_status_bytes_match_the_documented_example() -> None:
 
 @pytest.mark.parametrize(("state", "code", "latched"), [
     (AlarmState.CALM, 0, 0), (AlarmState.PENDING, 1, 0), (AlarmState.RAISED, 2, 1),
-    (AlarmState.CLEARING, 3, 1)])
+    (AlarmState.CLEARING, 3, 1), (AlarmState.UNVERIFIED, 4, 0)])
 def test_both_frames_send_the_alarm_state_by_its_documented_value(state: AlarmState, code: int,
                                                                  latched: int) -> None:
     codec = FrameCodec()
     status = codec.decode(send_status(codec, alarm_state=state))
     assert (status["ALARM_STATE"], status["ALARM_LATCHED"]) == (code, latched)
     assert codec.decode(send_alert(codec, alarm_state=state))["ALARM_STATE"] == code
+
+
+@pytest.mark.parametrize("frame", ["GPSGUARD_ALERT", "GPSGUARD_STATUS"])
+def test_the_dbc_names_every_alarm_state_by_its_code(frame: str) -> None:
+    db = cantools.database.load_file(str(REPO_DBC), strict=True)
+    assert isinstance(db, cantools.database.can.Database)
+    signal = db.get_message_by_name(frame).get_signal_by_name("ALARM_STATE")
+    assert signal.choices is not None
+    assert {code: str(name) for code, name in signal.choices.items()} == {
+        code: state.value for state, code in ALARM_STATE_CODES.items()}
+    assert signal.maximum is not None and signal.maximum >= max(ALARM_STATE_CODES.values())
+    assert set(ALARM_STATE_CODES) == set(AlarmState)
 
 
 def test_values_are_quantised_to_the_nearest_step() -> None:

@@ -44,7 +44,7 @@ CRC8_J1850_XOR_OUT = 0xFF
 SignalValues = dict[str, float | int | bool]
 
 ALARM_STATE_CODES = {AlarmState.CALM: 0, AlarmState.PENDING: 1, AlarmState.RAISED: 2,
-                     AlarmState.CLEARING: 3}
+                     AlarmState.CLEARING: 3, AlarmState.UNVERIFIED: 4}
 """The alarm's states as ALERT and STATUS send them (``ALARM_STATE``)."""
 LATCHED_STATES = (AlarmState.RAISED, AlarmState.CLEARING)
 """The states STATUS.ALARM_LATCHED is 1 in."""

@@ -8,7 +8,19 @@ The monitor computes the errors and the evidence; this machine decides. Its stat
   flagged epoch. The per-epoch verdict stands, no alarm is raised;
 - ``raised``: the spoofing alarm, raised by the per-epoch checks or by the horizons;
 - ``clearing``: raised, and the GPS agrees with the track dead-reckoned from the onset;
-  after ``agree_s`` of agreement the alarm clears (back to ``calm``, with the reason).
+  after ``agree_s`` of agreement the alarm clears (back to ``calm``, with the reason);
+- ``unverified``: the alarm's only evidence left was the disagreement with that track, and
+  the track's own error bound (``TrackAgreement.bound_m``: the calibrated gyro bias over
+  its lever, the heading and scale error over its distance, the receiver's wander over its
+  age) had grown to cover it for ``agree_s``: the reference is too old to tell a spoofed
+  GPS from its own drift. The GPS is no longer called spoofed (no alarm), the consistency
+  check re-anchors on the monitor's reference, and the state returns to ``calm`` once
+  every horizon is judged again on fixes since then, or to ``raised`` if the per-epoch
+  checks or those fresh horizons flag. A held offset the bound does not cover stays
+  ``raised``.
+
+Evidence for one alarm comes in one ``Evidence`` per fix; a later kind (the receiver's own
+flags) is a field there and a guard of these transitions, not a second machine.
 
 Every fix goes through ``update``; the per-epoch checks' hold, which carries a flagged
 epoch's type across up to ``hold_clear_epochs`` calm ones (the verdict's ``attack``), is
@@ -23,7 +35,7 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from gpsguard.core.consistency import ConsistencyResult
 from gpsguard.core.detector import AttackType, Decision, classify
@@ -49,6 +61,7 @@ class AlarmState(enum.Enum):
     PENDING = "pending"
     RAISED = "raised"
     CLEARING = "clearing"
+    UNVERIFIED = "unverified"
 
 
 @dataclass(frozen=True)
@@ -69,13 +82,24 @@ class AlarmPolicy:
     agree_s: float = 3.0
     clear_z: float = 3.0
     moving_mps: float = 0.5
+    horizons: int = 0
+    """How many horizons the consistency check has: ``unverified`` ends once a result
+    judges them all again (0: at the first judged result)."""
 
 
 @dataclass(frozen=True)
 class TrackAgreement:
+    """A fix against the track dead-reckoned from the onset."""
+
     agrees: bool
     residual_m: float
     tolerance_m: float
+    """The GPS agrees within this (m): it has come back."""
+    bound_m: float
+    """What the track's own error can explain (m; ``clear_sigmas`` × its σ): a residual
+    within it cannot tell a spoofed GPS from the track's drift."""
+    age_s: float
+    """Time the track has been dead-reckoned (s)."""
 
 
 @dataclass(frozen=True)
@@ -115,7 +139,7 @@ class AlarmStep:
     """On ``raised_now``: the horizons' result the track restarts from (None: the last
     clean fix)."""
     cleared: str | None = None
-    """Set on the fix that cleared the alarm: why."""
+    """Set on the fix that cleared the alarm, or left it for ``unverified``: why."""
 
 
 class AlarmMachine:
@@ -129,6 +153,10 @@ class AlarmMachine:
         self._calm_epochs = 0
         self._by_horizons = False
         self._agree_s = 0.0
+        self._explained_s = 0.0
+        """How long the track's own bound has covered its disagreement (raised)."""
+        self.unverified = False
+        """The alarm went ``unverified``: no alarm, the horizons rebuilding their history."""
         self._steps = (StepHold(policy.step_revert_s, policy.step_tolerance_m)
                        if policy.latching and policy.step_revert_s > 0 else None)
         self._after_jump_back = False
@@ -140,7 +168,7 @@ class AlarmMachine:
     def state(self) -> AlarmState:
         if self.alarm is not AttackType.NONE:
             return AlarmState.CLEARING if self._agree_s > 0.0 else AlarmState.RAISED
-        return AlarmState.CALM
+        return AlarmState.UNVERIFIED if self.unverified else AlarmState.CALM
 
     def hold_epoch(self, decision: Decision, stepped: bool, blind: bool) -> AttackType:
         """The per-epoch hold; returns the attack type to report for this epoch."""
@@ -176,9 +204,17 @@ class AlarmMachine:
             held = self._await_confirmation(ev, anomalous)
         result = ev.horizons(jump)
         if self.alarm is AttackType.NONE:
-            return self._raise(ev, result, held, raised, anomalous)
+            step = self._raise(ev, result, held, raised, anomalous)
+            if step.state is AlarmState.UNVERIFIED and self._rebuilt(result):
+                self.unverified = False
+                return replace(step, state=AlarmState.CALM)
+            return step
         cleared = self._clear(ev, result, anomalous)
         return AlarmStep(self.state, self.alarm, False, result, cleared=cleared)
+
+    def _rebuilt(self, result: ConsistencyResult) -> bool:
+        """Every horizon judged on fixes since the re-anchor: the check vouches again."""
+        return bool(result.horizons) and len(result.horizons) >= self.policy.horizons
 
     def _raise(self, ev: Evidence, result: ConsistencyResult, held: bool,
                raised: AttackType, anomalous: bool) -> AlarmStep:
@@ -192,9 +228,10 @@ class AlarmMachine:
             self._by_horizons = not per_epoch
             track_from = None if anomalous else result
         else:
-            return AlarmStep(AlarmState.PENDING if held else AlarmState.CALM,
+            return AlarmStep(AlarmState.PENDING if held else self.state,
                              AttackType.NONE, held, result)
-        self._agree_s = 0.0
+        self._agree_s = self._explained_s = 0.0
+        self.unverified = False
         return AlarmStep(self.state, self.alarm, False, result, raised_now=True,
                          track_from=track_from)
 
@@ -217,9 +254,22 @@ class AlarmMachine:
         # both must agree: the track (learning reference: a held offset shows) and the
         # slow reference, frozen since the last clean fix (a drift that goes on shows);
         # the odometer's scale is learnt, not frozen: its check must pass outright
-        agrees = (track.agrees and result.z_score <= self.policy.clear_z
-                  and result.along_z_score <= 1.0 and not anomalous)
+        calm = (result.z_score <= self.policy.clear_z and result.along_z_score <= 1.0
+                and not anomalous)
+        agrees = calm and track.agrees
+        # the track's disagreement is all that is left, and its own drift explains it; the
+        # CUSUMs count too: a slow drift the learning track follows shows in them alone
+        explained = (calm and not agrees and result.score <= self.policy.clear_z
+                     and track.residual_m <= track.bound_m)
         self._agree_s = self._agree_s + ev.dt_s if agrees else 0.0
+        self._explained_s = self._explained_s + ev.dt_s if explained else 0.0
+        if self._explained_s >= self.policy.agree_s - 1e-9:
+            self.alarm, self._explained_s, self.unverified = AttackType.NONE, 0.0, True
+            return (f"unverified: the dead-reckoned track, {track.age_s:.0f} s old, can no "
+                    f"longer tell the gps from its own drift (off by {track.residual_m:.2f} m "
+                    f"within its bound {track.bound_m:.2f} m for {self.policy.agree_s:.1f} s; "
+                    f"per-epoch checks calm, consistency score {result.score:.2f} of its "
+                    "threshold)")
         if self._agree_s < self.policy.agree_s - 1e-9:
             return None
         reason = (f"gps agrees with the dead-reckoned track for {self._agree_s:.1f} s "
@@ -273,5 +323,6 @@ class AlarmMachine:
         self.forget_steps()
         self._unconfirmed = False
         was = self.alarm is not AttackType.NONE
-        self.alarm, self._agree_s = AttackType.NONE, 0.0
+        self.alarm, self._agree_s, self._explained_s = AttackType.NONE, 0.0, 0.0
+        self.unverified = False
         return was

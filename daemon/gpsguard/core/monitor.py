@@ -135,7 +135,8 @@ class Monitor:
                                  "the calibration's 'consistency' section")
             self.consistency = ConsistencyCheck(consistency, self.config.consistency,
                                                 replace(SLOW_REFERENCE, **receiver))
-        self.alarm = AlarmMachine(alarm_policy(detector.calibration, self.config))
+        horizons = len(consistency.horizons) if self.consistency and consistency else 0
+        self.alarm = AlarmMachine(alarm_policy(detector.calibration, self.config, horizons))
         self._dropped: str | None = None
         self.last_consistency: ConsistencyResult | None = None
         """The consistency check's result for the last verdict (per horizon)."""
@@ -289,6 +290,7 @@ class Monitor:
         if step.raised_now:
             self.consistency.latch(fix.t_s, step.track_from)
         elif step.cleared is not None:
+            # cleared, or unverified: the remembered fixes span the alarm either way
             self.consistency.reanchor(self.reference)
         clean = step.alarm is AttackType.NONE and attack is AttackType.NONE and not step.held
         trusted = (clean and decision.score < self.config.trust_score
@@ -320,9 +322,10 @@ class Monitor:
         self._pending_speed_sum = 0.0
 
 
-def alarm_policy(cal: Calibration, config: MonitorConfig) -> AlarmPolicy:
+def alarm_policy(cal: Calibration, config: MonitorConfig, horizons: int = 0) -> AlarmPolicy:
     """The alarm policy of ``cal``'s receiver class under ``config``: a receiver whose clean
-    steps jump back holds steps back, any other confirms marginal onsets."""
+    steps jump back holds steps back, any other confirms marginal onsets; ``horizons`` is
+    how many the consistency check judges."""
     latching = config.consistency is not None
     agree_s = config.consistency.agree_s if config.consistency is not None else 0.0
     clear_z = config.consistency.clear_z if config.consistency is not None else 0.0
@@ -330,7 +333,7 @@ def alarm_policy(cal: Calibration, config: MonitorConfig) -> AlarmPolicy:
                        clear_score=config.clear_score, latching=latching,
                        step_revert_s=cal.step_revert_s, step_tolerance_m=step_tolerance_m(cal),
                        confirm_score=config.confirm_score, agree_s=agree_s, clear_z=clear_z,
-                       moving_mps=cal.moving_speed_mps)
+                       moving_mps=cal.moving_speed_mps, horizons=horizons)
 
 
 def _step_error(e: Errors, heading_known: bool) -> tuple[float, float]:

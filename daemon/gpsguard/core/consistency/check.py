@@ -166,7 +166,7 @@ class ConsistencyCheck:
         self.dead_reckoned.clock_s += duration_s
         self._pending_s += duration_s
         if self.track is not None:
-            self.track.advance(predicted_en)
+            self.track.advance(predicted_en, duration_s)
 
     def judge(self, t_s: float, east_m: float, north_m: float,
               max_gap_s: float = math.inf) -> ConsistencyResult:
@@ -251,12 +251,15 @@ class ConsistencyCheck:
                                   a.gps_north_m + dr.north_m - a.dr_north_m,
                                   base_sigma_m=fired.sigma_m)
 
-    def track_agrees(self, east_m: float, north_m: float) -> tuple[bool, float, float] | None:
-        """(agrees, residual m, tolerance m) of a fix against the latched track; None when
-        there is no track (no clean fix with a known heading before the alarm)."""
+    def track_agrees(self, east_m: float, north_m: float
+                     ) -> tuple[bool, float, float, float, float] | None:
+        """(agrees, residual m, tolerance m, bound m, age s) of a fix against the latched
+        track (``LatchedTrack.agrees``); None when there is no track (no clean fix with a
+        known heading before the alarm)."""
         if self.track is None:
             return None
-        return self.track.agrees(east_m, north_m, self.calibration.model, self.config)
+        return (*self.track.agrees(east_m, north_m, self.calibration.model, self.config),
+                self.track.age_s)
 
     def reanchor(self, main: OdometryReference) -> None:
         """The latch cleared: the remembered fixes span the attack; start afresh from the
