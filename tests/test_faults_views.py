@@ -327,9 +327,35 @@ def test_faults_list_json_prints_the_list(tmp_path: Path, capsys: pytest.Capture
     listed = json.loads(capsys.readouterr().out)
     assert listed == [
         {"event_id": event_id, "onset_utc": "2026-12-13T08:00:10.000Z", "attack_type": "turn_by_turn",
-         "max_score": 6.5, "duration_s": 2.5, "open": False},
+         "max_score": 6.5, "duration_s": 2.5, "open": False, "unverified": False},
         {"event_id": "20261213T090000Z-0000", "onset_utc": "2026-12-13T09:00:00.000Z",
-         "attack_type": "small_bias", "max_score": 1.2, "duration_s": None, "open": True}]
+         "attack_type": "small_bias", "max_score": 1.2, "duration_s": None, "open": True,
+         "unverified": False}]
+
+
+def test_an_alarm_that_went_unverified_is_named_so_in_list_and_show(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    event_id = "20261213T100000Z-0000"
+    log = FaultLog(tmp_path, 1_000_000, 2)
+    log.write({"kind": "onset", "event_id": event_id, "monotonic_s": 100.0,
+               "time_utc": "2026-12-13T10:00:00.000Z", "attack_type": "turn_by_turn",
+               "score": 0.2, "latched": True, "alarm_state": "raised"})
+    reason = ("unverified: the dead-reckoned track, 13 s old, can no longer tell the gps from "
+              "its own drift (off by 248.52 m within its bound 273.20 m for 3.0 s)")
+    log.write({"kind": "clear", "event_id": event_id, "monotonic_s": 113.0, "duration_s": 13.0,
+               "time_utc": "2026-12-13T10:00:13.000Z", "attack_type": "turn_by_turn",
+               "max_score": 0.4, "cleared_because": reason, "alarm_state": "unverified"})
+
+    assert run_faults(["list", "--dir", str(tmp_path)]) == 0
+    assert "13.0 s, then unverified" in capsys.readouterr().out
+    assert run_faults(["list", "--dir", str(tmp_path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)[0]["unverified"] is True
+    assert run_faults(["show", event_id, "--dir", str(tmp_path)]) == 0
+    fields = {line[:27].strip(): line[27:] for line in capsys.readouterr().out.splitlines()
+              if line.startswith("  ")}
+    assert fields["alarm state"].startswith("raised at onset, unverified at clear (ended "
+                                            "without the GPS coming back")
+    assert fields["cleared because"] == reason
 
 
 def test_json_out_writes_the_file_and_prints_nothing(tmp_path: Path,

@@ -15,6 +15,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from gpsguard.core.alarm import AlarmState
 from gpsguard.faultlog import Event, group_events, read_log
 from gpsguard.faultlog.plot import plot_event
 from gpsguard.faultlog.summary import summarize
@@ -106,8 +107,10 @@ def find_event(events: dict[str, Event], wanted: str) -> Event:
 def list_entry(event: Event, directory: Path) -> dict[str, Any]:
     """One event of ``faults list --json``."""
     summary = summarize(event, directory)
-    return {k: summary[k] for k in ("event_id", "onset_utc", "attack_type", "max_score",
-                                    "duration_s", "open")}
+    entry = {k: summary[k] for k in ("event_id", "onset_utc", "attack_type", "max_score",
+                                     "duration_s", "open")}
+    entry["unverified"] = summary["alarm_state"]["clear"] == AlarmState.UNVERIFIED.value
+    return entry
 
 
 def format_table(events: Iterable[Event], directory: Path) -> str:
@@ -117,7 +120,8 @@ def format_table(events: Iterable[Event], directory: Path) -> str:
         score, duration = entry["max_score"], entry["duration_s"]
         rows.append((e.event_id, entry["onset_utc"] or "?", entry["attack_type"] or "?",
                      "?" if score is None else f"{score:.2f}",
-                     "open" if duration is None else f"{duration:.1f} s"))
+                     "open" if duration is None else
+                     f"{duration:.1f} s{', then unverified' if entry['unverified'] else ''}"))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip()
                      for r in rows)
@@ -158,7 +162,10 @@ def _states(states: dict[str, str | None]) -> str:
     onset, clear = states["onset"], states["clear"]
     if onset is None and clear is None:
         return "- (not recorded)"
-    return f"{onset or '-'} at onset, {clear or '-'} at clear"
+    unverified = (" (ended without the GPS coming back: the dead-reckoned track could no "
+                  "longer tell it from its own drift)"
+                  if clear == AlarmState.UNVERIFIED.value else "")
+    return f"{onset or '-'} at onset, {clear or '-'} at clear{unverified}"
 
 
 def format_summary(s: dict[str, Any]) -> str:
