@@ -121,9 +121,38 @@ def test_the_report_gives_the_time_under_alarm_and_the_longest_beside_the_count(
     text = report_markdown({**report, "timing": {"evaluate_seconds": 1.0, "epochs": 0,
                                                  "epochs_per_second_per_core": 0.0},
                             "machine": "m"})
-    assert "| gpsguard | 2 in 0.03 h | 72.00 | 27.1 s (27.10 %) | 25.0 s |" in text
+    assert "| gpsguard | 2 in 0.03 h | 72.00 | 27.1 s (27.10 %) | 25.0 s | 0.0 s |" in text
     assert ("| s | 5.0 s | 2023-11-14T22:13:25.000Z | turn_by_turn | the displacement check: "
-            "3 m against 2 m | still raised at the drive's end | 25.0 s |") in text
+            "3 m against 2 m | still raised at the drive's end | 25.0 s | 0.0 s |") in text
+
+
+UNVERIFIED_REASON = "unverified: the dead-reckoned track, 13 s old, can no longer tell the gps"
+WENT_UNVERIFIED = [
+    _at(0.1),
+    # raised by a horizon, unverified after 2 s, the horizons rebuilt 6 s later
+    _at(1.0, latched=AttackType.TURN_BY_TURN, consistency_test="z", consistency_score=1.1,
+        consistency_horizon_s=10.0, alarm_state=AlarmState.RAISED),
+    _at(3.0, cleared=UNVERIFIED_REASON, alarm_state=AlarmState.UNVERIFIED),
+    _at(5.0, alarm_state=AlarmState.UNVERIFIED),
+    _at(9.0, alarm_state=AlarmState.CALM),
+    # raised again, unverified to the drive's end
+    _at(12.0, latched=AttackType.TURN_BY_TURN, alarm_state=AlarmState.RAISED),
+    _at(13.0, cleared=UNVERIFIED_REASON, alarm_state=AlarmState.UNVERIFIED),
+]
+
+
+def test_an_alarm_that_went_unverified_ends_there_and_its_unverified_time_is_apart() -> None:
+    alarms = _listed(WENT_UNVERIFIED, end_s=20.0)
+    assert [(a.onset_s, a.duration_s, a.cleared_s, a.unverified_s) for a in alarms] == [
+        (1.0, pytest.approx(2.0), 3.0, pytest.approx(6.0)),
+        (12.0, pytest.approx(1.0), 13.0, pytest.approx(7.0))]
+    assert all(a.ended == UNVERIFIED_REASON for a in alarms)
+    assert "; then unverified for 6.0 s" in alarms[0].line()
+    result = TaskResult([], {}, {row: alarms if row == "gpsguard" else [] for row in ROWS},
+                        20.0 / 3600.0, 0)
+    clean = build_report([result], "phone", ["s"], [], 1.0, {})["clean"]["gpsguard"]
+    assert clean["alarm_s"] == pytest.approx(3.0) and clean["unverified_s"] == pytest.approx(13.0)
+    assert clean["longest_alarm_s"] == pytest.approx(2.0)
 
 
 def test_evaluate_lists_an_alarm_that_never_clears_on_a_drive_the_receiver_does_not_fit(

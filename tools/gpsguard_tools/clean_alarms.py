@@ -6,7 +6,10 @@ A clean drive has no attack, so every alarm is false, and a count of onsets hide
 that never clears. Per alarm: the session, its onset (s from the drive's first fix, and
 UTC), its type, the check that raised it with its figure against its threshold, and when
 and why it cleared, or that it was still raised at the drive's end (then it lasted up to
-that end). ``gpsguard evaluate`` lists every row's alarms with ``list_alarms``
+that end). An alarm that went ``unverified`` (the dead-reckoned track grew too old to tell
+the GPS from its own drift) ended there, with that reason; the unverified time that followed
+(until ``calm``, a new alarm or the drive's end) is counted apart, not under alarm.
+``gpsguard evaluate`` lists every row's alarms with ``list_alarms``
 (report.json ``clean.<row>``); the command lists the bundled ``gpsguard`` row's.
 """
 
@@ -16,13 +19,14 @@ import argparse
 import math
 import sys
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from gpsguard.core.alarm import AlarmState
 from gpsguard.core.consistency import ConsistencyResult
 from gpsguard.core.epoch import EpochMonitor
 from gpsguard.core.monitor import GpsFix, Monitor, Verdict
@@ -66,6 +70,8 @@ class CleanAlarm:
     """When it cleared, from the drive's first fix (None: still raised at the drive's end)."""
     ended: str
     """Why it cleared (``STILL_RAISED``: it did not)."""
+    unverified_s: float = 0.0
+    """Time unverified after it ended (s; 0: it cleared, or is still raised)."""
 
     def as_dict(self) -> dict[str, Any]:
         out = asdict(self)
@@ -75,6 +81,8 @@ class CleanAlarm:
     def line(self) -> str:
         cleared = (STILL_RAISED if self.cleared_s is None
                    else f"cleared at {self.cleared_s:.1f} s: {self.ended}")
+        if self.unverified_s > 0.0:
+            cleared += f"; then unverified for {self.unverified_s:.1f} s"
         return (f"{self.session}  {self.onset_s:7.1f} s ({self.onset_utc})  "
                 f"{self.duration_s:6.1f} s  {self.attack}, raised by {self.raised_by.text()}; "
                 f"{cleared}")
@@ -152,20 +160,34 @@ class AlarmListing:
         self.monitor = monitor
         self.alarms: list[CleanAlarm] = []
         self._onset: tuple[Verdict, RaisedBy] | None = None
+        self._unverified_t_s: float | None = None
+        """When the last alarm went unverified (None: it did not, or that has ended)."""
 
     def add(self, v: Verdict) -> None:
         """The monitor's next verdict (call right after the monitor gave it)."""
+        if self._unverified_t_s is not None and (v.alarm or v.alarm_state is AlarmState.CALM):
+            self._end_unverified(v.t_s)
         if v.alarm and self._onset is None:
             self._onset = (v, raised_by(v, self.monitor))
         elif not v.alarm and self._onset is not None:
             self._close(v.t_s, v.t_s - self.t0_s, _ended(v))
+            if v.alarm_state is AlarmState.UNVERIFIED:
+                self._unverified_t_s = v.t_s
 
     def close(self, end_t_s: float) -> list[CleanAlarm]:
-        """Every alarm of the run, one still raised lasting up to ``end_t_s`` (the drive's
-        end, on the verdicts' clock)."""
+        """Every alarm of the run, one still raised (or unverified) lasting up to
+        ``end_t_s`` (the drive's end, on the verdicts' clock)."""
+        if self._unverified_t_s is not None:
+            self._end_unverified(end_t_s)
         if self._onset is not None:
             self._close(end_t_s, None, STILL_RAISED)
         return self.alarms
+
+    def _end_unverified(self, end_t_s: float) -> None:
+        assert self._unverified_t_s is not None
+        self.alarms[-1] = replace(self.alarms[-1],
+                                  unverified_s=max(0.0, end_t_s - self._unverified_t_s))
+        self._unverified_t_s = None
 
     def _close(self, end_t_s: float, cleared_s: float | None, ended: str) -> None:
         assert self._onset is not None
@@ -192,11 +214,13 @@ def list_alarms(monitor: EpochMonitor, prepared: PreparedDrive,
 
 def alarm_time(alarms: Sequence[CleanAlarm], hours: float) -> dict[str, float | None]:
     """What a user sees of ``alarms`` over ``hours`` of clean driving: the time under
-    alarm (s), its fraction of the driving (None without driving) and the longest (s)."""
+    alarm (s), its fraction of the driving (None without driving) and the longest (s), and
+    apart from them the time unverified (s)."""
     under_s = sum(a.duration_s for a in alarms)
     return {"alarm_s": under_s,
             "alarm_fraction": under_s / (3600.0 * hours) if hours > 0 else None,
-            "longest_alarm_s": max((a.duration_s for a in alarms), default=0.0)}
+            "longest_alarm_s": max((a.duration_s for a in alarms), default=0.0),
+            "unverified_s": sum(a.unverified_s for a in alarms)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -215,7 +239,8 @@ def main(argv: list[str] | None = None) -> int:
     fraction = seen["alarm_fraction"]
     print(f"{len(alarms)} alarms on {sessions} clean drives ({hours:.2f} h); longest "
           f"{seen['longest_alarm_s']:.1f} s; {seen['alarm_s']:.1f} s under alarm"
-          + ("" if fraction is None else f" ({100 * fraction:.2f} % of the driving)"))
+          + ("" if fraction is None else f" ({100 * fraction:.2f} % of the driving)")
+          + f"; {seen['unverified_s']:.1f} s unverified")
     return 0
 
 

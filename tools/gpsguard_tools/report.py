@@ -150,29 +150,32 @@ def _clean_lines(clean: dict[str, dict[str, Any]],
                   " decimated to one per 0.1 s epoch).", ""]
     lines += ["Every alarm on a clean drive is false. Beside the count: the time under alarm "
               "(s, and % of the clean driving) and the longest alarm; an alarm still raised "
-              "at a drive's end counts up to that end.", "",
-              "| detector | false alarms | per hour | under alarm | longest alarm |",
-              "|---|---|---|---|---|"]
+              "at a drive's end counts up to that end. Apart from them, the time unverified: "
+              "after an alarm ended because the dead-reckoned track grew too old to tell the "
+              "GPS from its own drift, until the horizons vouch again.", "",
+              "| detector | false alarms | per hour | under alarm | longest alarm | unverified |",
+              "|---|---|---|---|---|---|"]
     for row, c in clean.items():
         per_hour, fraction = c["false_alarms_per_hour"], c["alarm_fraction"]
         lines.append(f"| {row} | {c['false_alarms']} in {c['hours']:.2f} h | "
                      f"{'n/a' if per_hour is None else f'{per_hour:.2f}'} | "
                      f"{c['alarm_s']:.1f} s"
                      f"{'' if fraction is None else f' ({100 * fraction:.2f} %)'} | "
-                     f"{c['longest_alarm_s']:.1f} s |")
+                     f"{c['longest_alarm_s']:.1f} s | {c.get('unverified_s', 0.0):.1f} s |")
     listed = clean[PRODUCT_ROW]["alarms"]
     lines += ["", f"### Every alarm of {PRODUCT_ROW} on the clean drives", "",
               "Onset in s from the drive's first fix; the other rows' alarms are in "
               "report.json (`clean.<row>.alarms`).", ""]
     if not listed:
         return [*lines, "None."]
-    lines += ["| session | onset | UTC | type | raised by | cleared | lasted |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["| session | onset | UTC | type | raised by | cleared | lasted | then unverified |",
+              "|---|---|---|---|---|---|---|---|"]
     for a in listed:
         cleared = (a["ended"] if a["cleared_s"] is None
                    else f"at {a['cleared_s']:.1f} s: {a['ended']}")
         cells = [a["session"], f"{a['onset_s']:.1f} s", a["onset_utc"], a["attack"],
-                 a["raised_by"]["text"], cleared, f"{a['duration_s']:.1f} s"]
+                 a["raised_by"]["text"], cleared, f"{a['duration_s']:.1f} s",
+                 f"{a.get('unverified_s', 0.0):.1f} s"]
         lines.append("| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |")
     return lines
 
