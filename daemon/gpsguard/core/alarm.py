@@ -96,8 +96,9 @@ class TrackAgreement:
     tolerance_m: float
     """The GPS agrees within this (m): it has come back."""
     bound_m: float
-    """What the track's own error can explain (m; ``clear_sigmas`` × its σ): a residual
-    within it cannot tell a spoofed GPS from the track's drift."""
+    """What the track's drift since its start explains (m; ``clear_sigmas`` × its σ, 0
+    while its start alone explains the residual): a residual within it cannot tell a
+    spoofed GPS from that drift."""
     age_s: float
     """Time the track has been dead-reckoned (s)."""
 

@@ -52,7 +52,8 @@ class Verdict:
     consistency_test: str = ""
     """The test that gave it: ``z``, ``cusum`` or ``along-track`` (the odometer) ("": none)."""
     cleared: str | None = None
-    """Set on the fix that cleared a latched alarm: why it cleared."""
+    """Set on the fix that cleared a latched alarm, or left it for ``unverified`` (the
+    track too old to tell the GPS from its own drift; ``alarm_state`` says which): why."""
     step_held: bool = False
     """The alarm is held back (see ``Monitor``): a position step that may be a multipath
     jump, or a marginal first anomaly awaiting a second flagged epoch. The per-epoch

@@ -53,14 +53,23 @@ class LatchedTrack:
                          + model.markov_var_m2(self.age_s)
                          + (model.bias_sigma_rps * self.lever_m_s) ** 2)
 
+    def start_sigma_m(self, model: ErrorModel) -> float:
+        """``sigma_m`` at the track's start: where it started and the fix noise."""
+        return math.sqrt(self.base_sigma_m ** 2 + model.track_sigma_m(0.0) ** 2)
+
     def agrees(self, east_m: float, north_m: float, model: ErrorModel,
                config: ConsistencyConfig) -> tuple[bool, float, float, float]:
-        """(agrees, residual m, tolerance m, bound m) of a fix against the track; the
-        bound, ``clear_sigmas`` × ``sigma_m``, is what the track's own error explains."""
+        """(agrees, residual m, tolerance m, bound m) of a fix against the track. The
+        bound is what the track's drift since its start explains: ``clear_sigmas`` ×
+        ``sigma_m`` once that has grown past the residual from beyond ``clear_sigmas`` ×
+        ``start_sigma_m``; 0 while the start alone explains the residual (the track
+        never could tell it, so its age says nothing)."""
         r = math.hypot(east_m - self.gps_east_m - self.east_m,
                        north_m - self.gps_north_m - self.north_m)
         self.peak_residual_m = max(self.peak_residual_m, r)
         expected = config.clear_sigmas * model.track_sigma_m(self.distance_m)
         floor = config.clear_sigmas * max(model.track_sigma_m(0.0), self.base_sigma_m)
         tol = max(floor, min(expected, config.clear_fraction * self.peak_residual_m))
-        return r <= tol, r, tol, config.clear_sigmas * self.sigma_m(model)
+        grown = r > config.clear_sigmas * self.start_sigma_m(model)
+        bound = config.clear_sigmas * self.sigma_m(model) if grown else 0.0
+        return r <= tol, r, tol, bound
