@@ -26,6 +26,7 @@ from gpsguard.core.consistency import (
     ConsistencyConfig,
     ErrorModel,
     HorizonLimits,
+    LatchedTrack,
 )
 from gpsguard.core.detector import AttackType, Calibration, Detector
 from gpsguard.core.monitor import GPSGUARD_EPOCH, GPSGUARD_LATCHED, GpsFix, Monitor, Verdict
@@ -318,3 +319,19 @@ def test_a_held_offset_stays_raised_while_the_track_can_tell_it() -> None:
     assert told[-1].t_s > onset.t_s + 60.0
     assert all(v.alarm and v.alarm_state in (AlarmState.RAISED, AlarmState.CLEARING)
                for v in told)
+
+
+def test_the_track_explains_only_what_its_drift_has_grown_past() -> None:
+    """``LatchedTrack.agrees``' bound: 0 while the track's start alone explains the residual
+    (3 σ of where it started and the fix noise), then 3 σ of its grown error."""
+    model, config = LIMITS.model, ConsistencyConfig()
+    track = LatchedTrack(0.0, 0.0, base_sigma_m=1.0)
+    for _ in range(600):  # 60 s east at 10 m/s
+        track.advance((1.0, 0.0), 0.1)
+    assert track.age_s == pytest.approx(60.0) and track.lever_m_s == pytest.approx(18000.0)
+    start = 3.0 * math.hypot(1.0, model.track_sigma_m(0.0))
+    grown = 3.0 * math.sqrt(1.0 + model.track_sigma_m(600.0) ** 2
+                            + (model.bias_sigma_rps * 18000.0) ** 2)
+    assert track.sigma_m(model) * 3.0 == pytest.approx(grown) and grown > start
+    assert track.agrees(600.0, start - 0.1, model, config)[3] == 0.0
+    assert track.agrees(600.0, start + 0.1, model, config)[3] == pytest.approx(grown)
