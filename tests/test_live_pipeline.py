@@ -4,16 +4,28 @@ from __future__ import annotations
 
 from dataclasses import replace
 from datetime import UTC, datetime
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from gpsguard.artifacts import bundled_path, gpsguard_monitor, load_model
+from gpsguard.artifacts import bundled_artifacts, bundled_path, gpsguard_monitor, load_model
 from gpsguard.core.geo import LocalFrame
-from gpsguard.nmea import GpsEpoch
+from gpsguard.core.monitor import Verdict
+from gpsguard.core.predictor import Predictor
+from gpsguard.nmea import GpsEpoch, NmeaReader
 from gpsguard.runtime.pipeline import LivePipeline
-from gpsguard_tools.prepare import epoch_fixes, predict_bodies, prepare_drive, run_monitor
+from gpsguard_tools.drive import Drive
+from gpsguard_tools.jitter import jitter_fixes
+from gpsguard_tools.prepare import (
+    epoch_fixes,
+    monitor_verdicts,
+    predict_bodies,
+    prepare_drive,
+    run_monitor,
+)
 from gpsguard_tools.receiver_timing import live_judged, resampled
+from gpsguard_tools.replay import gps_track, nmea_epoch, receiver_output
 from gpsguard_tools.synth import synthesize_drive
 
 
@@ -147,3 +159,60 @@ def test_a_jittered_1_hz_receiver_is_judged_on_the_epochs_evaluate_judges() -> N
     live, live_t = live_judged(drive, "hdd-like")
     assert live.judged_fixes == len(live_t) == offline_t.size
     np.testing.assert_allclose(live_t, offline_t, atol=1e-6)
+
+
+def _replayed_verdicts(drive: Drive, calibration: Path, model: Predictor) -> list[Verdict]:
+    """``drive`` fed to the daemon's pipeline as ``gpsguard replay`` feeds it: each fix as
+    the NMEA the replayer writes (its UTC stamped to 10 ms), read by the daemon's NMEA reader
+    on a clock that is the drive's own, once its CAN frames up to the hold are in."""
+    pipeline = LivePipeline(gpsguard_monitor(calibration, model), model, 0.25, 0.25)
+    reader = NmeaReader()
+    track = gps_track(drive)
+    receiver = receiver_output(drive)
+    speed_t, yaw_t = drive.speed_t_s.tolist(), drive.yaw_t_s.tolist()
+    speed = (drive.speed_kmh / 3.6).tolist()
+    yaw = (-np.radians(drive.yaw_rate_dps_cw)).tolist()
+    i = j = 0
+    verdicts = []
+    for k, t in enumerate(track.t_s.tolist()):
+        while i < len(speed_t) and speed_t[i] <= t + 0.1:
+            pipeline.on_speed(speed_t[i], speed[i])
+            i += 1
+        while j < len(yaw_t) and yaw_t[j] <= t + 0.1:
+            pipeline.on_yaw_rate(yaw_t[j], yaw[j])
+            j += 1
+        data = nmea_epoch(t, float(track.lat_deg[k]), float(track.lon_deg[k]),
+                          float(track.speed_mps[k]), float(track.course_deg[k]),
+                          receiver=receiver)
+        for gps in reader.feed(data, t) + reader.flush(t + 1e-3):
+            result = pipeline.on_gps(gps)
+            if result is not None and result.verdict is not None:
+                verdicts.append(result.verdict)
+    return verdicts
+
+
+def test_a_replayed_jittered_phone_drive_gets_evaluates_verdicts() -> None:
+    """The NMEA stamps a logger's receive times to 10 ms; the daemon places what it reads,
+    evaluate the recorded times. Placed on the same stamps, each fix goes to the same epoch,
+    so the daemon judges evaluate's fixes with the same CAN windows: the same verdicts."""
+    drive = jitter_fixes(synthesize_drive(61, 4.0, "phone"), np.random.default_rng(61),
+                         0.02, 0.05)
+    model_path, calibration = bundled_artifacts("phone")
+    model = load_model(model_path)
+    prepared = prepare_drive(drive)
+    offline = [v for _, _, v in monitor_verdicts(
+        gpsguard_monitor(calibration, model), prepared, predict_bodies(prepared, model),
+        epoch_fixes(prepared, prepared.gps_east_m, prepared.gps_north_m))]
+    live = _replayed_verdicts(drive, calibration, model)
+    # the daemon holds the CAN signals' last values a little past their end, evaluate not
+    live = live[:len(offline)]
+    assert len(live) == len(offline) >= 0.95 * drive.gps_t_s.size
+    # the same epoch for every fix (the daemon clock is the drive's, mapped by its delays)
+    np.testing.assert_allclose([v.t_s for v in live], [v.t_s for v in offline], rtol=0.0,
+                               atol=0.02)
+    assert [v.attack for v in live] == [v.attack for v in offline]
+    assert [v.alarm for v in live] == [v.alarm for v in offline]
+    np.testing.assert_allclose([v.displacement_error_m for v in live],
+                               [v.displacement_error_m for v in offline], atol=0.1)
+    np.testing.assert_allclose([v.consistency_score for v in live],
+                               [v.consistency_score for v in offline], atol=0.05)

@@ -31,15 +31,28 @@ def test_a_receiver_on_the_grid_has_every_fix_placed_as_it_is(period_s: float) -
     assert placer.counts.placed == 50 and placer.counts.read == 50
 
 
-def test_a_jittered_1_hz_receiver_has_every_fix_on_its_nearest_epoch() -> None:
+def test_a_jittered_1_hz_receiver_has_every_fix_on_the_epoch_nearest_its_stamp() -> None:
     rng = np.random.default_rng(11)
     t = np.cumsum(rng.uniform(0.98, 1.07, 400)) + rng.uniform(-0.05, 0.05, 400)
     placer = EpochPlacer()
     placements = [placer.place(T0 + float(x)) for x in t]
     assert all(p.placed for p in placements)
-    since = t - t[0]
-    assert [p.epoch for p in placements] == np.round(since / 0.1).astype(int).tolist()
-    assert max(abs(p.offset_s) for p in placements) <= 0.05 + 1e-5
+    stamps_cs = np.round((T0 + t) / 0.01).astype(np.int64)
+    since_cs = stamps_cs - stamps_cs[0]
+    nearest = np.ceil((since_cs - 5) / 10).astype(int)  # half-way: the earlier epoch
+    assert [p.epoch for p in placements] == nearest.tolist()
+    assert max(abs(p.offset_s) for p in placements) <= 0.05 + 1e-9
+
+
+def test_a_fix_is_placed_by_its_10_ms_stamp_as_the_daemon_reads_it() -> None:
+    """A logger's receive time 52 ms past an epoch is stamped 50 ms past it in NMEA, half-way:
+    evaluate, given the receive time, places it where the daemon, given the stamp, does."""
+    for fix_s in (0.152, 0.15):
+        placer = EpochPlacer()
+        placer.place(T0)
+        p = placer.place(T0 + fix_s)
+        assert (p.epoch, p.steps) == (1, 1)
+        assert p.offset_s == pytest.approx(0.05, abs=1e-9)
 
 
 def test_a_fix_half_way_goes_to_the_earlier_epoch() -> None:

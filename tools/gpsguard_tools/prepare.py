@@ -1,14 +1,15 @@
 """Drive → epochs: the offline equivalent of what the daemon's input edge does live.
 
 The 100 Hz grid is anchored on the GPS clock: epoch k ends at ``t0 + 0.1·k`` (t0 = the
-first GPS fix), and its 10 grid samples sit at the middles of the 10 ms slots before it,
-so summing ``v·dt`` over them is the midpoint rule for the displacement between two
-fixes. Speed and yaw rate are linearly interpolated onto those times (``core.align``).
-Each fix is placed on its epoch by the daemon's rule (``core.placement``: the nearest
-epoch, its position moved there along the GPS's own velocity; repeated, out-of-order and
-surplus fixes dropped and counted); an epoch without a fix has none (a 1 Hz receiver has
-one every tenth epoch, a tunnel none). Unlike the daemon, the grid is never anchored
-afresh after a GPS gap: one grid for the whole drive.
+first GPS fix's time as NMEA stamps it, to 10 ms), and its 10 grid samples sit at the
+middles of the 10 ms slots before it, so summing ``v·dt`` over them is the midpoint rule
+for the displacement between two fixes. Speed and yaw rate are linearly interpolated onto
+those times (``core.align``). Each fix is placed on its epoch by the daemon's rule
+(``core.placement``: the epoch nearest to its 10 ms stamp, its position moved there along
+the GPS's own velocity; repeated, out-of-order and surplus fixes dropped and counted); an
+epoch without a fix has none (a 1 Hz receiver has one every tenth epoch, a tunnel none).
+Unlike the daemon, the grid is never anchored afresh after a GPS gap: one grid for the
+whole drive.
 """
 
 from __future__ import annotations
@@ -24,7 +25,14 @@ from gpsguard.core.epoch import EpochMonitor, replayed, run_epoch
 from gpsguard.core.geo import LocalFrame
 from gpsguard.core.monitor import GpsFix, Verdict
 from gpsguard.core.motion import EpochMotion, FrontEndConfig, MotionFrontEnd
-from gpsguard.core.placement import AS_IS_S, Drop, EpochMover, EpochPlacer, PlacementCounts
+from gpsguard.core.placement import (
+    AS_IS_S,
+    Drop,
+    EpochMover,
+    EpochPlacer,
+    PlacementCounts,
+    stamp_time_s,
+)
 from gpsguard.core.predictor import Predictor
 from gpsguard.core.quantum import PositionQuantum
 from gpsguard.errors import BadInputError
@@ -83,7 +91,7 @@ def prepare_drive(drive: Drive, front_end: FrontEndConfig | None = None) -> Prep
     gps_t = np.asarray(drive.gps_t_s[kept], dtype=np.float64)
     frame = LocalFrame(float(drive.lat_deg[0]), float(drive.lon_deg[0]))
     east, north = frame.to_east_north(drive.lat_deg[kept], drive.lon_deg[kept])
-    t0 = float(drive.gps_t_s[0])
+    t0 = stamp_time_s(float(drive.gps_t_s[0]))  # the grid's anchor, as the daemon reads it
     end = min(drive.speed_t_s[-1], drive.yaw_t_s[-1], gps_t[-1])
     n_epochs = int(np.floor((end - t0) / EPOCH_S + 1e-9))
     if fix_offset[-1] < -AS_IS_S and drive.speed_t_s[-1] > gps_t[-1] < drive.yaw_t_s[-1]:

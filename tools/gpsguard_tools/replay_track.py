@@ -22,11 +22,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gpsguard.core.geo import LocalFrame
+from gpsguard.core.placement import STAMP_S
 from gpsguard.nmea import MAX_SPEED_MPS
 from gpsguard_tools.drive import F64, Drive
 
-NMEA_RESOLUTION_S = 0.01
-"""hhmmss.ss: a fix's time is stamped to the nearest 10 ms."""
+NMEA_RESOLUTION_S = STAMP_S
+"""hhmmss.ss: a fix's time is stamped to the nearest 10 ms (the placement's stamps)."""
 GRID_TOLERANCE_S = 1e-3
 """A fix this close to a grid epoch is that epoch's fix when resampling."""
 BRIDGE_INTERVALS = 1.5

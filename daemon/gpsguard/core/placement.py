@@ -1,9 +1,14 @@
 """Every GPS fix placed on its 0.1 s epoch: one rule for the daemon and the offline tools.
 
 The grid is anchored at the stream's first fix (the daemon: the first after each restart)
-and runs on the fix times themselves (the receiver's UTC, or a logger's receive times).
-A fix belongs to the epoch nearest to it (|offset| ≤ 50 ms; a fix exactly half-way goes to
-the earlier one). Fixes are placed in the order they arrive, so the rule is causal:
+and runs on the fix times themselves (the receiver's UTC, or a logger's receive times),
+each taken at NMEA's resolution (``STAMP_S``): the daemon only ever sees a fix's time as its
+NMEA sentence stamps it, so the offline tools, given a logger's finer times, round them the
+same way and place every fix where the daemon places it. (Nearest-epoch placement is not
+continuous: a receive time 52 ms past an epoch belongs to the next one, its stamp 50 ms
+past it, half-way, to this one; the CAN windows and all that follows would differ.)
+A fix belongs to the epoch nearest to its stamp (|offset| ≤ 50 ms; a fix exactly half-way
+goes to the earlier one). Fixes are placed in the order they arrive, so the rule is causal:
 
 - a fix at the same time as the one before it is dropped as ``repeated``, one before it as
   ``out-of-order`` (the daemon restarts instead on a jump back of more than its limit);
@@ -28,10 +33,10 @@ from enum import Enum
 from statistics import median
 
 EPOCH_S = 0.1
-HALF_EPOCH_S = 0.5 * EPOCH_S
-TIE_S = 1e-5
-"""A fix this close to half-way between two epochs is taken as half-way (float64 times of
-today's unix seconds carry errors of a few 1e-7 s)."""
+STAMP_S = 0.01
+"""NMEA's time resolution (hhmmss.ss): fix times are placed as whole stamps of this."""
+STAMPS_PER_EPOCH = 10
+HALF_EPOCH_STAMPS = STAMPS_PER_EPOCH // 2
 AS_IS_S = 1e-3
 """A fix this close to its epoch is used as it is."""
 MAX_BASE_S = 3.0
@@ -100,43 +105,45 @@ class EpochPlacer:
     def __init__(self, restart_after_steps: int | None = None) -> None:
         self.restart_after_steps = restart_after_steps
         self.counts = PlacementCounts()
-        self._anchor_s: float | None = None
-        self._last_s = 0.0
+        self._anchor_stamp: int | None = None
+        self._last_stamp = 0
         self._last_epoch = 0
         self._intervals: deque[float] = deque(maxlen=RECENT_INTERVALS)
 
     def restart(self) -> None:
         """Anchor the grid at the next fix (counted as a restart when it is placed)."""
-        self._anchor_s = None
+        self._anchor_stamp = None
 
     def place(self, t_s: float) -> Placement:
-        """Place one fix at time ``t_s`` (s)."""
-        if self._anchor_s is None:
-            return self._anchor(t_s, restart=self.counts.placed > 0)
-        elapsed = t_s - self._last_s
+        """Place one fix at time ``t_s`` (s), as its NMEA stamp (``stamp``)."""
+        t = stamp(t_s)
+        if self._anchor_stamp is None:
+            return self._anchor(t, restart=self.counts.placed > 0)
+        elapsed = (t - self._last_stamp) * STAMP_S
         limit = self.restart_after_steps
         if limit is not None and elapsed < -limit * EPOCH_S:
             # a receiver reset, a spoofer: waiting for the time to pass the old one again
             # would blind the detector for that long
             self.counts.jumps_back += 1
             self._intervals.clear()
-            return self._anchor(t_s, restart=True)
+            return self._anchor(t, restart=True)
         if elapsed == 0.0:
             self.counts.repeated += 1
             return Placement(self._last_epoch, math.nan, 0, Drop.REPEATED)
         if elapsed < 0.0:
             self.counts.out_of_order += 1
             return Placement(self._last_epoch, math.nan, 0, Drop.OUT_OF_ORDER)
-        since = t_s - self._anchor_s
-        epoch = math.ceil((since - HALF_EPOCH_S - TIE_S) / EPOCH_S)
-        offset = since - epoch * EPOCH_S
+        since = t - self._anchor_stamp
+        # the nearest epoch, the earlier one when half-way: ceil((since - half) / per_epoch)
+        epoch = -((HALF_EPOCH_STAMPS - since) // STAMPS_PER_EPOCH)
+        offset = (since - epoch * STAMPS_PER_EPOCH) * STAMP_S
         steps = epoch - self._last_epoch
         interval = median(self._intervals) if self._intervals else math.inf
         self._intervals.append(elapsed)
-        self._last_s = t_s
+        self._last_stamp = t
         if limit is not None and steps > limit:
             self._intervals.clear()
-            return self._anchor(t_s, restart=True)
+            return self._anchor(t, restart=True)
         if steps <= 0 or (offset < -AS_IS_S and interval < -2.0 * offset):
             self.counts.decimated += 1
             return Placement(epoch, offset, steps, Drop.DECIMATED)
@@ -144,12 +151,24 @@ class EpochPlacer:
         self.counts.placed += 1
         return Placement(epoch, offset, steps)
 
-    def _anchor(self, t_s: float, restart: bool) -> Placement:
-        self._anchor_s = self._last_s = t_s
+    def _anchor(self, t: int, restart: bool) -> Placement:
+        self._anchor_stamp = self._last_stamp = t
         self._last_epoch = 0
         self.counts.placed += 1
         self.counts.restarts += restart
         return Placement(0, 0.0, 0, None, restart)
+
+
+def stamp(t_s: float) -> int:
+    """A time (s) as the whole ``STAMP_S`` an NMEA sentence stamps it with (nearest, half
+    to even, as the replayer writes it)."""
+    return round(t_s / STAMP_S)
+
+
+def stamp_time_s(t_s: float) -> float:
+    """A time (s) at its NMEA stamp, in seconds: a time already on a stamp comes back
+    unchanged (the offline tools' epoch grid starts at the first fix's stamp)."""
+    return round(t_s, 2)
 
 
 class EpochMover:

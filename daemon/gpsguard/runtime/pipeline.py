@@ -22,7 +22,7 @@ from gpsguard.core.epoch import run_epoch
 from gpsguard.core.geo import LocalFrame
 from gpsguard.core.monitor import GpsFix, Monitor, Verdict
 from gpsguard.core.motion import MotionFrontEnd
-from gpsguard.core.placement import EpochMover, EpochPlacer, Placement
+from gpsguard.core.placement import STAMP_S, EpochMover, EpochPlacer, Placement, stamp
 from gpsguard.core.predictor import Predictor
 from gpsguard.nmea import GpsEpoch
 from gpsguard.runtime.buffers import SignalBuffer
@@ -53,7 +53,7 @@ class PlacedEpoch:
     restart: bool = False
     """A GPS gap or a jump of the receiver's clock before this epoch: one step, from afresh."""
     offset_s: float = 0.0
-    """The fix's time minus its epoch's (``core.placement``)."""
+    """The fix's NMEA stamp minus its epoch's time (``core.placement``)."""
 
     @property
     def dropped(self) -> bool:
@@ -118,9 +118,13 @@ class LivePipeline:
         steps come from the receiver's own clock (exact); the mapping onto the daemon clock
         only places the CAN window, so a late delivery never stretches it."""
         t_fix = self.utc.map(epoch.utc_time_s, epoch.receive_s) - self.gps_latency_s
-        placement = self.placer.place(self.utc.utc_s)
-        return PlacedEpoch(epoch, t_fix - (placement.offset_s if placement.placed else 0.0),
-                           self.utc.utc_s, after_link_loss, _steps(placement),
+        utc_s = self.utc.utc_s
+        placement = self.placer.place(utc_s)
+        # placed by its NMEA stamp; a time finer than the stamp (a test's, a tool's) still
+        # puts the CAN window's end on the epoch itself
+        after_epoch_s = utc_s - stamp(utc_s) * STAMP_S + placement.offset_s
+        return PlacedEpoch(epoch, t_fix - (after_epoch_s if placement.placed else 0.0),
+                           utc_s, after_link_loss, _steps(placement),
                            placement.restart, placement.offset_s)
 
     def can_ready(self, placed: PlacedEpoch) -> bool:
