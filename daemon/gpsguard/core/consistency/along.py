@@ -31,6 +31,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from gpsguard.core.consistency.models import (
+    TIME_SLACK_S,
     ConsistencyCalibration,
     ConsistencyConfig,
     OdometerModel,
@@ -153,11 +154,11 @@ class Persistence:
         times.append((self._n, t_s))
         self._n += 1
         # the oldest kept is the newest one at least persist_s old: drop those before it
-        while len(times) > 1 and t_s - times[1][1] >= self.persist_s - 1e-6:
+        while len(times) > 1 and t_s - times[1][1] >= self.persist_s - TIME_SLACK_S:
             gone, _ = times.popleft()
             if rising[0][0] == gone:
                 rising.popleft()
-        if t_s - times[0][1] < self.persist_s - 1e-6:
+        if t_s - times[0][1] < self.persist_s - TIME_SLACK_S:
             return None
         return rising[0][1]
 

@@ -22,7 +22,7 @@ import bisect
 import math
 from dataclasses import dataclass
 
-from gpsguard.core.consistency.models import HorizonLimits
+from gpsguard.core.consistency.models import TIME_SLACK_S, HorizonLimits
 
 MIN_KEPT_ANCHORS = 64
 """Remembered fixes older than needed are dropped only once there are more than this."""
@@ -143,12 +143,12 @@ class Anchors:
 
     def at_least(self, age_s: float, t_s: float) -> Anchor | None:
         """The newest anchor at least ``age_s`` older than ``t_s`` (None: none that old)."""
-        k = bisect.bisect_right(self._times, t_s - age_s + 1e-6) - 1
+        k = bisect.bisect_right(self._times, t_s - age_s + TIME_SLACK_S) - 1
         return self._anchors[k] if k >= 0 else None
 
     def oldest_within(self, age_s: float, t_s: float) -> Anchor:
         """The anchor ``age_s`` before ``t_s`` (the oldest if none is that old)."""
-        k = bisect.bisect_right(self._times, t_s - age_s + 1e-6) - 1
+        k = bisect.bisect_right(self._times, t_s - age_s + TIME_SLACK_S) - 1
         return self._anchors[max(k, 0)]
 
     def clear(self) -> None:
@@ -170,7 +170,7 @@ class Horizons:
         the longest horizon not older than it."""
         z_threshold, along_threshold = limits.z_threshold, limits.odometer_threshold
         for h in self._by_length:
-            if h.horizon_s <= age_s + 1e-6:
+            if h.horizon_s <= age_s + TIME_SLACK_S:
                 z_threshold, along_threshold = h.z_threshold, h.odometer_threshold
         return z_threshold, along_threshold
 

@@ -20,6 +20,13 @@ def wander_var_m2(sigma_m: float, tau_s: float, age_s: float) -> float:
     return 2.0 * sigma_m ** 2 * -math.expm1(-age_s / tau_s)
 
 
+TIME_SLACK_S = 0.05
+"""How far two fix times may miss an exact age and still be that age apart: half a 0.1 s
+epoch. Offline, fix times sit on the epoch grid; in the daemon they are epoch times on its
+own clock, which the UTC mapping moves by about a millisecond, so a fix 10 s back may be
+9.999 s back there — and must be found as offline finds it."""
+
+
 @dataclass(frozen=True)
 class ErrorModel:
     """Expected dead-reckoning error growth from an anchor (calibrated on clean drives)."""
